@@ -1,0 +1,84 @@
+"""Recursive Newton–Euler algorithm on twists and wrenches (eq. 3), and its bilinear form.
+
+``rnea_bilinear(q, q̇, z, ż) = M(q) ż + C(q, q̇) z + g(q)`` with the Christoffel-consistent C.
+It is the RNEA whose velocity-quadratic terms are polarised: wherever RNEA has a term B(V, V)
+quadratic in the link twists, this pass has ½(B(V, W) + B(W, V)), with V from q̇ and W from z.
+The result is bilinear and symmetric in (q̇, z) and equals C(q, q̇) q̇ at z = q̇ — the
+Christoffel matrix is the only C with C(q, q̇) z = C(q, z) q̇, so this is it (cf. Niemeyer &
+Slotine 1991; Echeandia & Wensing 2021). One O(n) pass gives the torque law's M ż + C z + g
+(eq. 17) at the cost of about one and a half RNEAs.
+
+Per body i, in its joint frame (Lynch & Park §8.3, frames at the joints):
+  V_i = Ad_{T_{i,i-1}} V_{i-1} + A_i q̇_i,           W_i likewise with z
+  V̇_i = Ad_{T_{i,i-1}} V̇_{i-1} + A_i ż_i + ½(ad_{V_i} A_i z_i + ad_{W_i} A_i q̇_i)
+  F_i = G_i V̇_i − ½(ad_{V_i}ᵀ G_i W_i + ad_{W_i}ᵀ G_i V_i) + Ad_{T_{i+1,i}}ᵀ F_{i+1}
+  τ_i = A_iᵀ F_i + armature_i ż_i
+with V̇_0 = (0, −g): gravity enters as an upward acceleration of the base.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .chain import Chain
+from .kinematics import joint_transforms
+from .spatial import Inertia, ad_star, cross
+
+GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s², along −z of the base (the paper's convention)
+
+
+def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | None = None,
+                  armature=None, gravity=GRAVITY) -> ca.SX:
+    """M(q) ż + C(q, q̇) z + g(q); `bodies`, `armature` override the chain's (the plant's
+    perturbed or symbolic ones); `gravity=None` leaves g out."""
+    bodies = chain.bodies if bodies is None else bodies
+    armature = chain.armature if armature is None else armature
+    zero = ca.SX.zeros(3, 1)
+    wV, vV, wW, vW = zero, zero, zero, zero
+    aw = zero
+    av = ca.SX(-gravity) if gravity is not None else zero
+    Ts = joint_transforms(chain, q)
+    fwd = []
+    for i, (T, a) in enumerate(zip(Ts, chain.axes, strict=True)):
+        A = ca.DM(a)
+        wV, vV = T.twist_to_child(wV, vV)
+        wW, vW = T.twist_to_child(wW, vW)
+        aw, av = T.twist_to_child(aw, av)
+        # ½(ad_V A z + ad_W A q̇) = ½((ω_V z + ω_W q̇) × a, (v_V z + v_W q̇) × a)
+        bw = cross(0.5 * (wV * z[i] + wW * qd[i]), A)
+        bv = cross(0.5 * (vV * z[i] + vW * qd[i]), A)
+        wV = wV + A * qd[i]
+        wW = wW + A * z[i]
+        aw = aw + A * zd[i] + bw
+        av = av + bv
+        fwd.append((wV, vV, wW, vW, aw, av))
+    tau = [None] * chain.n
+    m_child, f_child = zero, zero
+    for i in reversed(range(chain.n)):
+        wV, vV, wW, vW, aw, av = fwd[i]
+        G = bodies[i]
+        m, f = G.momentum(aw, av)
+        hVm, hVf = G.momentum(wV, vV)
+        hWm, hWf = G.momentum(wW, vW)
+        c1m, c1f = ad_star(wV, vV, hWm, hWf)
+        c2m, c2f = ad_star(wW, vW, hVm, hVf)
+        m = m + 0.5 * (c1m + c2m) + m_child
+        f = f + 0.5 * (c1f + c2f) + f_child
+        tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
+        if i > 0:
+            m_child, f_child = Ts[i].wrench_to_parent(m, f)
+    return ca.vertcat(*tau)
+
+
+def rnea(chain: Chain, q, qd, qdd, **kw) -> ca.SX:
+    """Inverse dynamics, eq. (3): τ = M(q) q̈ + C(q, q̇) q̇ + g(q)."""
+    return rnea_bilinear(chain, q, qd, qd, qdd, **kw)
+
+
+def gravity_torque(chain: Chain, q, **kw) -> ca.SX:
+    """g(q) of eq. (3)."""
+    zero = ca.SX.zeros(chain.n, 1)
+    return rnea_bilinear(chain, q, zero, zero, zero, **kw)

@@ -1,0 +1,1 @@
+"""tvude.firmware: the MicroPython application and the C user module around the generated core."""

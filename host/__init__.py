@@ -1,0 +1,1 @@
+"""tvude.host: the host runtime — trajectories, IK, co-simulation, experiments, and the CLI."""

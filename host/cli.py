@@ -1,0 +1,65 @@
+"""The `tvude` command: the one place that knows every folder of the project.
+
+Errors in what the user gave (a URDF, a config, an option) print one line and exit with
+status 2; nothing half-written is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from tvude.codegen.errors import ModelError
+
+
+def _add_robot_args(p: argparse.ArgumentParser, positional: bool = False) -> None:
+    if positional:
+        p.add_argument("urdf", nargs="?", default=None, help="URDF file (default: the shipped arm)")
+    else:
+        p.add_argument("--robot", dest="urdf", default=None, help="URDF file (default arm)")
+    p.add_argument("--config", default=None, help="TOML drive config (default: beside the URDF)")
+    p.add_argument("--base", default=None, help="base link (default: the URDF's root)")
+    p.add_argument("--tip", default=None, help="tip link (default: the deepest revolute link)")
+
+
+def _robot(args: argparse.Namespace):
+    from tvude.codegen.model import load_robot
+
+    return load_robot(args.urdf, base_link=args.base, tip_link=args.tip, config=args.config)
+
+
+def cmd_model_info(args: argparse.Namespace) -> int:
+    from tvude.host.model_info import render
+
+    print(render(_robot(args), payload=args.payload))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tvude", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    model = sub.add_parser("model", help="inspect a robot model")
+    model_sub = model.add_subparsers(dest="model_command", required=True)
+    info = model_sub.add_parser("info", help="joints, limits, masses, gravity torques, op counts")
+    _add_robot_args(info, positional=True)
+    info.add_argument("--payload", type=float, default=1.0, help="payload for the table, kg")
+    info.set_defaults(func=cmd_model_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ModelError as exc:
+        print(f"tvude: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tvude: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -70,3 +70,11 @@ def ur5() -> Robot:
 @pytest.fixture(scope="session")
 def panda() -> Robot:
     return load_robot(PANDA)
+
+
+# CI runs are reproducible: hypothesis explores a fixed sequence there, fresh ones locally.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("ci", derandomize=True, print_blob=True)
+if __import__("os").environ.get("CI"):
+    _hyp_settings.load_profile("ci")

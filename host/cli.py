@@ -36,15 +36,46 @@ def cmd_model_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_codegen(args: argparse.Namespace) -> int:
+    from tvude.codegen.core import generate_core
+    from tvude.codegen.params import controller_params
+    from tvude.firmware.usermod import install_usermod
+
+    robot = _robot(args)
+    manifest = generate_core(robot, controller_params(robot), args.out, precision=args.precision,
+                             extra=install_usermod)
+    ops = manifest["operations"]
+    fp = manifest["footprint"] or {}
+    print(f"wrote {args.out}: {robot.name}, {robot.n} joints, {args.precision} precision")
+    print(f"  steps: tvude {ops['tvude_step']}, ude {ops['ude_step']}, pd {ops['pd_step']} ops;"
+          f" RAM {manifest['ram_bytes']} B" +
+          (f"; flash {fp['flash_bytes']} B (Cortex-M7, -O2)" if fp.get("flash_bytes") else ""))
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tvude", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="tvude", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     model = sub.add_parser("model", help="inspect a robot model")
-    model_sub = model.add_subparsers(dest="model_command", required=True)
+    model_sub = model.add_subparsers(dest="model_command", required=True, parser_class=_Parser)
     info = model_sub.add_parser("info", help="joints, limits, masses, gravity torques, op counts")
     _add_robot_args(info, positional=True)
     info.add_argument("--payload", type=float, default=1.0, help="payload for the table, kg")
     info.set_defaults(func=cmd_model_info)
+    gen = sub.add_parser("codegen", help="generate the C control core, its MicroPython module "
+                         "and the portable MicroPython step")
+    gen.add_argument("--out", required=True, help="output folder (created; must not exist or "
+                     "be empty)")
+    gen.add_argument("--precision", choices=("double", "single"), default="double")
+    _add_robot_args(gen)
+    gen.set_defaults(func=cmd_codegen)
     return parser
 
 

@@ -72,6 +72,32 @@ def panda() -> Robot:
     return load_robot(PANDA)
 
 
+@pytest.fixture(scope="session")
+def params(default_arm):
+    from tvude.codegen.params import controller_params
+
+    return controller_params(default_arm)
+
+
+@pytest.fixture(scope="session")
+def core_dir(tmp_path_factory, default_arm, params):
+    """The default arm's generated core (double precision)."""
+    from tvude.codegen.core import generate_core
+
+    out = tmp_path_factory.mktemp("core") / "double"
+    generate_core(default_arm, params, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def core_single(tmp_path_factory, default_arm, params):
+    from tvude.codegen.core import generate_core
+
+    out = tmp_path_factory.mktemp("core") / "single"
+    generate_core(default_arm, params, out, precision="single")
+    return out
+
+
 # CI runs are reproducible: hypothesis explores a fixed sequence there, fresh ones locally.
 from hypothesis import settings as _hyp_settings  # noqa: E402
 

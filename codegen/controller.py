@@ -1,0 +1,123 @@
+"""The controllers as discrete CasADi steps: TvUDE, UDE (constant gain) and PD + feedforward.
+
+Every step has the same signature, so that one C core runs any of them:
+
+    step(q, qd, q_des, qd_des, qdd_des, x, p, d) -> (tau, x_next, diag)
+
+  q, qd                       measured joint positions and velocities        n each
+  q_des, qd_des, qdd_des      setpoint                                       n each
+  x                           controller state (`STATE`)                     7n + 1
+  p                           run-time parameters (`params.PARAMS`)
+  d                           derived parameters, `derive(p)` (`DERIVED`)    3n
+  tau                         applied torque, saturated at ±τ_max             n
+  diag = (e, S, d̂, κ, sat)   diagnostics                                    5n
+
+Order within a step (sample j): the UDE filters advance to sample j with the torque applied
+over the last period (eqs. 9–11, `ude`), then S (eq. 16), the gain (eq. 19, `adaptive_gain`,
+TvUDE only), the torque (eq. 17, `torque_law`) and its saturation. The robot's geometry and
+inertias are constants of the generated code; everything in p can change at run time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from . import params as prm
+from .adaptive_gain import gain_step
+from .model import Robot
+from .momentum import momentum_terms
+from .rnea import gravity_torque
+from .torque_law import pd_ff_law, saturate, sliding, ude_law
+from .ude import filter_coefficients, ude_step
+
+STATE = ("P_f", "H_f", "tau_f", "P_prev", "H_prev", "tau_prev", "kappa")  # n each, then started
+DERIVED = ("a", "b0", "b1")
+DIAG = ("e", "S", "d_hat", "kappa", "sat")
+CONTROLLERS = ("tvude", "ude", "pd")
+SETPOINT_INPUTS = ("q", "qd", "q_des", "qd_des", "qdd_des")
+
+
+def state_size(n: int) -> int:
+    return len(STATE) * n + 1
+
+
+@dataclass(frozen=True)
+class Layout:
+    n: int
+
+    def state(self, x, name: str):
+        i = STATE.index(name)
+        return x[i * self.n:(i + 1) * self.n]
+
+    def started(self, x):
+        return x[len(STATE) * self.n]
+
+    def param(self, p, name: str):
+        return p[prm.layout(self.n)[name]]
+
+
+def _split(v, n, count):
+    return [v[i * n:(i + 1) * n] for i in range(count)]
+
+
+def build_step(robot: Robot, controller: str) -> ca.Function:
+    """The discrete step of `controller` ('tvude', 'ude' or 'pd') as one SX function."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
+    n, chain = robot.n, robot.chain
+    L = Layout(n)
+    q, qd, q_des, qd_des, qdd_des = (ca.SX.sym(name, n) for name in SETPOINT_INPUTS)
+    x = ca.SX.sym("x", state_size(n))
+    p = ca.SX.sym("p", prm.size(n))
+    d = ca.SX.sym("d", len(DERIVED) * n)
+    a, b0, b1 = _split(d, n, 3)
+    par = {name: L.param(p, name) for name in prm.NAMES}
+    first = 1 - L.started(x)
+    e, ed, S, z, zd = sliding(q, qd, q_des, qd_des, qdd_des, par["eta"])
+    st = {name: L.state(x, name) for name in STATE}
+
+    if controller == "pd":
+        tau_cmd = pd_ff_law(chain, e, ed, q_des, qd_des, qdd_des,
+                            par["kp"], par["kd"], par["fc"], par["eps"])
+        tau, sat = saturate(tau_cmd, par["tau_max"])
+        new = dict(st, tau_prev=tau)
+        d_hat, kappa = ca.SX.zeros(n), ca.SX.zeros(n)
+        # the estimator does not run: a later switch to UDE/TvUDE restarts it (started = 0)
+        started = 0
+    else:
+        Pm, Hm = momentum_terms(chain, q, qd)
+        d_hat, Pf, Hf, tauf = ude_step(Pm, Hm, st["P_prev"], st["H_prev"], st["tau_prev"],
+                                       st["P_f"], st["H_f"], st["tau_f"], first,
+                                       par["warm_start"], par["k"], a, b0, b1)
+        kappa = par["kappa"]
+        if controller == "tvude":
+            kappa_prev = ca.if_else(first, par["kappa"], st["kappa"])
+            kappa = gain_step(kappa_prev, S, par["T"], par["lam"], par["sigma"],
+                              par["kappa"], par["kappa_max"], par["phi_abs"])
+        tau_cmd = ude_law(chain, q, qd, z, zd, S, d_hat, kappa)
+        tau, sat = saturate(tau_cmd, par["tau_max"])
+        new = dict(P_f=Pf, H_f=Hf, tau_f=tauf, P_prev=Pm, H_prev=Hm, tau_prev=tau, kappa=kappa)
+        started = 1
+    x_next = ca.vertcat(*[new[name] for name in STATE], started)
+    diag = ca.vertcat(e, S, d_hat, kappa, sat)
+    return ca.Function(f"{controller}_step", [q, qd, q_des, qd_des, qdd_des, x, p, d],
+                       [tau, x_next, diag], [*SETPOINT_INPUTS, "x", "p", "d"],
+                       ["tau", "x_next", "diag"], {"cse": True})
+
+
+def build_derive(robot: Robot) -> ca.Function:
+    """Derived parameters (UDE filter coefficients), computed when the parameters change."""
+    n = robot.n
+    p = ca.SX.sym("p", prm.size(n))
+    T, k = Layout(n).param(p, "T"), Layout(n).param(p, "k")
+    a, b0, b1 = filter_coefficients(T, k)
+    return ca.Function("derive", [p], [ca.vertcat(a, b0, b1)], ["p"], ["d"], {"cse": True})
+
+
+def build_gravity(robot: Robot) -> ca.Function:
+    """g(q), for the core's safe state (gravity compensation with damping)."""
+    q = ca.SX.sym("q", robot.n)
+    return ca.Function("gravity", [q], [gravity_torque(robot.chain, q)], ["q"], ["g"],
+                       {"cse": True})

@@ -1,0 +1,45 @@
+"""Torque laws: the UDE-based law of eq. (17) and the PD + model-feedforward baseline.
+
+Eq. (16)-(17), with e = q − q_des:
+  S = ė + η e,   z = q̇_des − η e,   ż = q̈_des − η ė,
+  τ = −K S − d̂ + M(q) ż + C(q, q̇) z + g(q),
+whose closed loop is M Ṡ + C S = −K S + (d − d̂) (eq. 18). M ż + C z + g comes from one
+bilinear RNEA pass (`rnea.rnea_bilinear`).
+
+Baseline (the paper's comparison, DESIGN §3):
+  τ = −K_p e − K_d ė + RNEA(q_des, q̇_des, q̈_des) + f_c ⊙ tanh(q̇_des / ε).
+
+Both saturate at ±τ_max inside the step; the saturated torque is what is applied and what
+the UDE's τ filter sees next period.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from .chain import Chain
+from .rnea import rnea, rnea_bilinear
+
+
+def sliding(q, qd, q_des, qd_des, qdd_des, eta):
+    e = q - q_des
+    ed = qd - qd_des
+    S = ed + eta * e  # eq. (16)
+    z = qd_des - eta * e
+    zd = qdd_des - eta * ed
+    return e, ed, S, z, zd
+
+
+def ude_law(chain: Chain, q, qd, z, zd, S, d_hat, kappa):
+    """Eq. (17), unsaturated."""
+    return -kappa * S - d_hat + rnea_bilinear(chain, q, qd, z, zd)
+
+
+def pd_ff_law(chain: Chain, e, ed, q_des, qd_des, qdd_des, kp, kd, fc, eps):
+    return (-kp * e - kd * ed + rnea(chain, q_des, qd_des, qdd_des)
+            + fc * ca.tanh(qd_des / eps))
+
+
+def saturate(tau, tau_max):
+    """(applied torque, 1 where the limit cut the command)."""
+    return ca.fmin(ca.fmax(tau, -tau_max), tau_max), ca.fabs(tau) > tau_max

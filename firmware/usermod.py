@@ -1,0 +1,22 @@
+"""Installs the MicroPython user C module beside a generated core (`tvude codegen`).
+
+The module source is hand-written (firmware/usermod/); it wraps the core's stable API
+(tvude.h), so it does not change when the robot does.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+USERMOD = Path(__file__).parent / "usermod"
+FILES = ("modtvude.c", "micropython.mk", "micropython.cmake")
+
+
+def install_usermod(core_dir: Path) -> None:
+    """Copy the module into ``core_dir/usermod/tvude/`` (the layout MicroPython's
+    USER_C_MODULES expects: one folder per module, two levels below the core)."""
+    dest = Path(core_dir) / "usermod" / "tvude"
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in FILES:
+        shutil.copyfile(USERMOD / name, dest / name)

@@ -1,0 +1,33 @@
+"""The MicroPython user C module compiles against MicroPython's own headers.
+
+Needs a MicroPython source tree in MICROPYTHON_DIR (a checkout, or a tree with its py/*.h,
+py/qstrdefs.h and py/makeqstrdata.py); see tools/check_usermod.py."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_usermod_compiles_for_cortex_m7_and_host(tmp_path):
+    mp = os.environ.get("MICROPYTHON_DIR")
+    if not mp:
+        pytest.skip("MICROPYTHON_DIR is not set: no MicroPython source tree to compile the "
+                    "user C module against (see tools/check_usermod.py)")
+    core = tmp_path / "core"
+    gen = subprocess.run([sys.executable, "-m", "tvude.host.cli", "codegen", "--out", str(core)],
+                         capture_output=True, text=True)
+    assert gen.returncode == 0, gen.stderr
+    proc = subprocess.run([sys.executable, str(ROOT / "tools/check_usermod.py"),
+                           "--micropython", mp, "--core", str(core),
+                           "--build", str(tmp_path / "build")],
+                          capture_output=True, text=True)
+    report = proc.stdout + proc.stderr
+    assert proc.returncode == 0, report
+    assert proc.stdout.splitlines() == ["cortex-m7: OK", "host: OK"], report

@@ -206,19 +206,27 @@ def _trig(single: bool, pairs: bool, lone_sin: bool, lone_cos: bool) -> list[str
     return out
 
 
-def render_source(robot: Robot, core: Core, params: prm.ControllerParams, single: bool,
-                  digest: str) -> str:
-    n = robot.n
+def c_preamble(programs: list[Program], single: bool) -> list[str]:
+    """Includes, the precision's maths macros and the trigonometry the emitted functions use
+    (shared by every generated C file: the control core and the plant)."""
     fn = "#define FN(name) name##f" if single else "#define FN(name) name"
-    out = [f"/* {_header_comment(robot, digest, 'The generated steps.')} */",
-           '#include "tvude_gen.h"', "", "#include <math.h>", "#include <stdint.h>",
-           "#include <string.h>", "", "/* maths functions of the working precision */", fn,
+    out = ['#include <math.h>', "#include <stdint.h>", "#include <string.h>", "",
+           "/* maths functions of the working precision */", fn,
            "#define ZERO ((tvude_real)0)", "#define ONE ((tvude_real)1)", ""]
-    trig = [(k in prog.trig_pairs(), st.op) for prog in core.programs.values()
+    trig = [(k in prog.trig_pairs(), st.op) for prog in programs
             for k, st in enumerate(prog.steps) if st.op in (ca.OP_SIN, ca.OP_COS)]
     out += _trig(single, pairs=any(p for p, _ in trig),
                  lone_sin=any(not p and op == ca.OP_SIN for p, op in trig),
                  lone_cos=any(not p and op == ca.OP_COS for p, op in trig))
+    return out
+
+
+def render_source(robot: Robot, core: Core, params: prm.ControllerParams, single: bool,
+                  digest: str) -> str:
+    n = robot.n
+    out = [f"/* {_header_comment(robot, digest, 'The generated steps.')} */",
+           '#include "tvude_gen.h"', ""]
+    out += c_preamble(list(core.programs.values()), single)
     values = []
     for p in prm.PARAMS:
         v = params[p.name]

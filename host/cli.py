@@ -53,6 +53,17 @@ def cmd_codegen(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fmu(args: argparse.Namespace) -> int:
+    from tvude.fmu.package import build_fmu
+    from tvude.fmu.plant import plant_values
+
+    robot = _robot(args)
+    out = build_fmu(robot, args.out, plant_values(robot))
+    print(f"wrote {out}: FMI 2.0 co-simulation, the true {robot.name} "
+          f"({robot.n} joints), {out.stat().st_size // 1024} KiB")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
@@ -76,6 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--precision", choices=("double", "single"), default="double")
     _add_robot_args(gen)
     gen.set_defaults(func=cmd_codegen)
+    fmu = sub.add_parser("fmu", help="build the plant (the true arm) as an FMI 2.0 "
+                         "co-simulation FMU")
+    fmu.add_argument("--out", required=True, help="the .fmu file to write")
+    _add_robot_args(fmu)
+    fmu.set_defaults(func=cmd_fmu)
     return parser
 
 

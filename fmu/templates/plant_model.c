@@ -1,0 +1,324 @@
+/* plant_model.c: the true arm as a co-simulation model (the model file; see model.h).
+ *
+ * Rigid-body dynamics with stiction. Each joint is either sliding — friction
+ * -dir (f_c + f_s e^{-(v/v_s)^2}) - f_v v, with dir its sense of motion over the step — or
+ * stuck: held at zero velocity by whatever friction torque that takes, as long as it stays
+ * within the breakaway torque f_c + f_s (Karnopp's stick-slip model, exact: a torque below
+ * breakaway moves nothing). The generated dynamics solve the rigid-body equations with the
+ * stuck joints locked and return their holding torques.
+ *
+ * Each internal step (a parameter; the communication step must be a whole multiple of it):
+ *   1. stuck joints whose holding torque exceeds breakaway break loose, the worst first;
+ *   2. one classical RK4 step with the senses of motion and the stuck set fixed;
+ *   3. a sliding joint whose velocity crossed zero stops there and is stuck (step 1 of the
+ *      next step frees it again if the torque on it is above breakaway).
+ * The applied torque is the input clipped to +-tau_max, held over the communication step.
+ * Sensors, at every communication point: position plus seeded Gaussian noise, quantised to
+ * the encoder's resolution; velocity the drive's way, the difference of two quantised
+ * positions plus noise, low-passed; both delayed by a whole number of communication steps.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "model.h"
+#include "plant_gen.h"
+
+#define N PLANT_N
+
+struct ModelData {
+    double r[MODEL_NR];
+    int32_t i[MODEL_NI];
+    int32_t b[MODEL_NB];
+    double B[10 * N], Bp[10], arm[N], fric[4 * N];
+    double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
+    uint64_t rng;
+    double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
+    int32_t head, filled;
+    double q_raw_prev[N], v_filt[N];
+    double h;
+    int32_t steps_done;
+};
+
+size_t model_size(void) { return sizeof(ModelData); }
+double *model_reals(ModelData *m) { return m->r; }
+int32_t *model_integers(ModelData *m) { return m->i; }
+int32_t *model_booleans(ModelData *m) { return m->b; }
+
+void model_set_defaults(ModelData *m) {
+    memset(m, 0, sizeof *m);
+    memcpy(m->r, model_real_start, sizeof m->r);
+    memcpy(m->i, model_integer_start, sizeof m->i);
+    memcpy(m->b, model_boolean_start, sizeof m->b);
+}
+
+/* -- seeded noise: splitmix64 and Box-Muller -------------------------------------------- */
+static double uniform01(uint64_t *s) {
+    uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    z ^= z >> 31;
+    return ((double)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
+}
+
+static double gauss(uint64_t *s) {
+    const double u1 = uniform01(s), u2 = uniform01(s);
+    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+}
+
+/* -- checks ------------------------------------------------------------------------------- */
+static int check_parameters(const ModelData *m, const ModelLog *log) {
+    int k;
+    for (k = 0; k < MODEL_NR; ++k) {
+        const double v = m->r[k];
+        const int check = model_real_check[k];
+        if (model_real_causality[k] == CAUS_OUTPUT) continue;
+        if (!isfinite(v)) {
+            log->log(log->env, "logError", "%s = %g is not finite", model_real_names[k], v);
+            return -1;
+        }
+        if (check == CHECK_POS && !(v > 0)) {
+            log->log(log->env, "logError", "%s = %g must be positive", model_real_names[k], v);
+            return -1;
+        }
+        if (check == CHECK_NONNEG && v < 0) {
+            log->log(log->env, "logError", "%s = %g must not be negative",
+                     model_real_names[k], v);
+            return -1;
+        }
+    }
+    if (m->i[I_SEED] < 0 || m->i[I_DELAY_STEPS] < 0 || m->i[I_DELAY_STEPS] > MODEL_MAX_DELAY) {
+        log->log(log->env, "logError", "seed must be >= 0 and delay_steps in 0..%d",
+                 MODEL_MAX_DELAY);
+        return -1;
+    }
+    return 0;
+}
+
+static int inputs_finite(const ModelData *m, const ModelLog *log) {
+    int k;
+    for (k = 0; k < MODEL_NR; ++k) {
+        if (model_real_causality[k] == CAUS_INPUT && !isfinite(m->r[k])) {
+            log->log(log->env, "logError", "input %s = %g is not finite", model_real_names[k],
+                     m->r[k]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* -- dynamics ----------------------------------------------------------------------------- */
+static void dynamics(ModelData *m, const double *q, const double *qd, double *qdd,
+                     double *hold) {
+    double h[N];
+    plant_gen_dynamics(q, qd, m->tau, m->dir, m->lock, &m->att, m->wrench, m->B, m->Bp,
+                       m->arm, m->fric, qdd, hold ? hold : h);
+}
+
+static double sgn(double x) { return (double)((x > 0) - (x < 0)); }
+
+/* step 1: free the stuck joints pushed beyond breakaway, the worst first */
+static void break_loose(ModelData *m) {
+    double qdd[N], hold[N];
+    int round;
+    for (round = 0; round < N; ++round) {
+        int k, worst = -1;
+        double excess = 0;
+        for (k = 0; k < N; ++k) {
+            if (m->lock[k] != 0) break;
+        }
+        if (k == N) return;
+        dynamics(m, m->q, m->qd, qdd, hold);
+        for (k = 0; k < N; ++k) {
+            const double e = fabs(hold[k]) - (m->fric[k] + m->fric[N + k]);
+            if (m->lock[k] != 0 && e > excess) {
+                excess = e;
+                worst = k;
+            }
+        }
+        if (worst < 0) return;
+        m->lock[worst] = 0;
+        m->dir[worst] = -sgn(hold[worst]); /* it moves against the friction that held it */
+    }
+}
+
+static void rk4(ModelData *m, double h) {
+    double k1[N], k2[N], k3[N], k4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
+    int k;
+    dynamics(m, m->q, m->qd, k1, NULL);
+    for (k = 0; k < N; ++k) {
+        q2[k] = m->q[k] + 0.5 * h * m->qd[k];
+        v2[k] = m->qd[k] + 0.5 * h * k1[k];
+    }
+    dynamics(m, q2, v2, k2, NULL);
+    for (k = 0; k < N; ++k) {
+        q3[k] = m->q[k] + 0.5 * h * v2[k];
+        v3[k] = m->qd[k] + 0.5 * h * k2[k];
+    }
+    dynamics(m, q3, v3, k3, NULL);
+    for (k = 0; k < N; ++k) {
+        q4[k] = m->q[k] + h * v3[k];
+        v4[k] = m->qd[k] + h * k3[k];
+    }
+    dynamics(m, q4, v4, k4, NULL);
+    for (k = 0; k < N; ++k) {
+        m->q[k] += h / 6.0 * (m->qd[k] + 2.0 * v2[k] + 2.0 * v3[k] + v4[k]);
+        m->qd[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
+    }
+}
+
+static void internal_step(ModelData *m, int friction) {
+    int k;
+    if (friction) {
+        break_loose(m);
+        for (k = 0; k < N; ++k) {
+            if (m->lock[k] == 0 && m->qd[k] != 0) m->dir[k] = sgn(m->qd[k]);
+        }
+    }
+    rk4(m, m->h);
+    if (!friction) return;
+    for (k = 0; k < N; ++k) {
+        if (m->lock[k] != 0) {
+            m->qd[k] = 0; /* held exactly */
+        } else if (m->dir[k] != 0 && m->qd[k] * m->dir[k] <= 0) {
+            m->qd[k] = 0; /* the velocity crossed zero: stuck, until torque frees it */
+            m->lock[k] = 1;
+            m->dir[k] = 0;
+        }
+    }
+}
+
+/* -- sensors and outputs ------------------------------------------------------------------ */
+static double quantise(double x, double res) {
+    return res > 0 ? res * floor(x / res + 0.5) : x;
+}
+
+static void sense(ModelData *m, double dt, int first) {
+    const int delay = m->i[I_DELAY_STEPS];
+    int k, slot, out;
+    m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
+    for (k = 0; k < N; ++k) {
+        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng),
+                                   m->r[R_ENCODER_RESOLUTION + k]);
+        double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
+        const double tf = m->r[R_VELOCITY_FILTER];
+        v += m->r[R_NOISE_QD + k] * gauss(&m->rng);
+        m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + dt / (tf + dt) * (v - m->v_filt[k]);
+        m->q_raw_prev[k] = qm;
+        m->q_hist[m->head][k] = qm;
+        m->qd_hist[m->head][k] = m->v_filt[k];
+    }
+    m->filled = first ? 1 : (m->filled < MODEL_MAX_DELAY + 1 ? m->filled + 1 : m->filled);
+    slot = delay < m->filled ? delay : m->filled - 1; /* before enough history: the oldest */
+    out = (m->head - slot + MODEL_MAX_DELAY + 1) % (MODEL_MAX_DELAY + 1);
+    for (k = 0; k < N; ++k) {
+        m->r[R_Q_MEAS + k] = m->q_hist[out][k];
+        m->r[R_QD_MEAS + k] = m->qd_hist[out][k];
+    }
+}
+
+static void outputs(ModelData *m) {
+    double T, U, pose[12], d[N];
+    int k;
+    dynamics(m, m->q, m->qd, m->qdd, NULL);
+    plant_gen_outputs(m->q, m->qd, m->qdd, m->tau, &m->att, m->B, m->Bp, m->arm, &T, &U, pose,
+                      d);
+    for (k = 0; k < N; ++k) {
+        m->r[R_Q + k] = m->q[k];
+        m->r[R_QD + k] = m->qd[k];
+        m->r[R_TAU_APPLIED + k] = m->tau[k];
+        m->r[R_D + k] = d[k];
+        m->b[B_STUCK + k] = m->lock[k] != 0;
+    }
+    for (k = 0; k < 12; ++k) m->r[R_TIP + k] = pose[k];
+    m->r[R_KINETIC_ENERGY] = T;
+    m->r[R_POTENTIAL_ENERGY] = U;
+}
+
+static void read_inputs(ModelData *m) {
+    int k;
+    for (k = 0; k < N; ++k) {
+        const double lim = m->r[R_TAU_MAX + k], t = m->r[R_TAU + k];
+        m->tau[k] = t > lim ? lim : (t < -lim ? -lim : t);
+    }
+    for (k = 0; k < 6; ++k) m->wrench[k] = m->r[R_WRENCH + k];
+    m->att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
+}
+
+int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
+    double pert[6 * N], payload[10];
+    int k;
+    (void)start_time;
+    if (check_parameters(m, log) != 0) return -1;
+    for (k = 0; k < N; ++k) {
+        pert[k] = m->r[R_MASS_SCALE + k];
+        pert[N + k] = m->r[R_INERTIA_SCALE + k];
+        pert[2 * N + 3 * k] = m->r[R_COM_SHIFT_X + k];
+        pert[2 * N + 3 * k + 1] = m->r[R_COM_SHIFT_Y + k];
+        pert[2 * N + 3 * k + 2] = m->r[R_COM_SHIFT_Z + k];
+        pert[5 * N + k] = m->r[R_ARMATURE + k];
+    }
+    for (k = 0; k < 10; ++k) payload[k] = m->r[R_PAYLOAD_MASS + k];
+    plant_gen_bodies(pert, payload, m->B, m->Bp, m->arm);
+    for (k = 0; k < N; ++k) {
+        const int on = m->b[B_FRICTION] != 0;
+        m->fric[k] = on ? m->r[R_COULOMB + k] : 0;
+        m->fric[N + k] = on ? m->r[R_STRIBECK + k] : 0;
+        m->fric[2 * N + k] = m->r[R_STRIBECK_VELOCITY + k];
+        m->fric[3 * N + k] = on ? m->r[R_VISCOUS + k] : 0;
+        m->q[k] = m->r[R_Q0 + k];
+        m->qd[k] = m->r[R_QD0 + k];
+        m->lock[k] = (on && m->qd[k] == 0) ? 1 : 0; /* at rest with friction: stuck */
+        m->dir[k] = sgn(m->qd[k]);
+    }
+    m->h = m->r[R_INTERNAL_STEP];
+    m->rng = (uint64_t)m->i[I_SEED] * 0x2545F4914F6CDD1Dull + 1u;
+    if (!inputs_finite(m, log)) return -1;
+    read_inputs(m);
+    if (m->b[B_FRICTION]) break_loose(m);
+    sense(m, m->h, 1);
+    outputs(m);
+    m->steps_done = 0;
+    return 0;
+}
+
+int model_do_step(ModelData *m, double time, double h, const ModelLog *log) {
+    double q0[N], qd0[N], lock0[N], dir0[N];
+    double ratio;
+    long steps, s;
+    int k;
+    (void)time;
+    if (!(h > 0) || !isfinite(h)) {
+        log->log(log->env, "logError", "communication step %g s must be positive", h);
+        return -1;
+    }
+    ratio = h / m->h;
+    steps = (long)floor(ratio + 0.5);
+    if (steps < 1 || fabs(ratio - (double)steps) > 1e-9 * ratio) {
+        log->log(log->env, "logError",
+                 "communication step %g s is not a whole multiple of internal_step %g s", h,
+                 m->h);
+        return -1;
+    }
+    if (!inputs_finite(m, log)) return -1;
+    read_inputs(m);
+    memcpy(q0, m->q, sizeof q0);
+    memcpy(qd0, m->qd, sizeof qd0);
+    memcpy(lock0, m->lock, sizeof lock0);
+    memcpy(dir0, m->dir, sizeof dir0);
+    for (s = 0; s < steps; ++s) internal_step(m, m->b[B_FRICTION] != 0);
+    for (k = 0; k < N; ++k) {
+        if (!isfinite(m->q[k]) || !isfinite(m->qd[k])) {
+            memcpy(m->q, q0, sizeof q0);
+            memcpy(m->qd, qd0, sizeof qd0);
+            memcpy(m->lock, lock0, sizeof lock0);
+            memcpy(m->dir, dir0, sizeof dir0);
+            log->log(log->env, "logError", "the state became non-finite at t = %g s "
+                     "(internal step too long for these parameters?); state kept", time);
+            return -1;
+        }
+    }
+    sense(m, h, 0);
+    outputs(m);
+    m->steps_done++;
+    return 0;
+}

@@ -1,0 +1,169 @@
+"""The plant FMU on the host: fmpy's FMU2Slave, driven through preallocated arrays.
+
+    with PlantFMU("plant.fmu", {"friction": False, "q0": [...]}, step=1e-3) as plant:
+        plant.set_torque(tau)
+        plant.step()                       # one communication step
+        plant.get("q")                     # numpy array, by variable family name
+
+Instantiation goes through fmpy; the per-step calls (fmi2SetReal, fmi2DoStep, fmi2GetReal) go
+straight to the FMU's C functions with value-reference arrays built once, so a step costs
+about as much as the model itself.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from tvude.codegen.errors import ModelError
+
+
+class PlantError(RuntimeError):
+    """The FMU refused a call; the message is what it logged."""
+
+
+class PlantFMU:
+    def __init__(self, path: str | Path, params: dict | None = None, step: float = 1e-3,
+                 start_time: float = 0.0, instance: str = "plant"):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelError(f"{self.path}: no such FMU")
+        self.md = read_model_description(str(self.path))
+        self._dir = tempfile.mkdtemp(prefix="tvude-plant-")
+        extract(str(self.path), self._dir)
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.n = sum(1 for name in self.vars if name.startswith("tau["))
+        self.step_size = step
+        self.time = start_time
+        self.log: list[str] = []
+        self._logger_cb = None
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=instance)
+        self.fmu.instantiate(loggingOn=False, callbacks=self._callbacks())
+        try:
+            self.fmu.setupExperiment(startTime=start_time)
+            self.fmu.enterInitializationMode()
+            for name, value in (params or {}).items():
+                self.set_parameter(name, value)
+            self._call(self.fmu.exitInitializationMode)
+        except BaseException:
+            self.close()
+            raise
+        self._families: dict[str, tuple[ctypes.Array, np.ndarray]] = {}
+        self._tau_vr = self._vrs("tau")
+        self._tau_buf = (ctypes.c_double * self.n)()
+        self._do_step = self.fmu.fmi2DoStep
+        self._get_real = self.fmu.fmi2GetReal
+        self._set_real = self.fmu.fmi2SetReal
+        self._comp = self.fmu.component
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _callbacks(self):
+        from fmpy.fmi2 import (
+            calloc,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+            free,
+        )
+
+        def logger(env, name, status, category, message):
+            self.log.append(message.decode(errors="replace"))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._logger_cb = cb
+        return cb
+
+    def _call(self, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:  # fmpy raises on fmi2Error; the FMU logged why
+            why = self.log[-1] if self.log else str(exc)
+            raise PlantError(why) from None
+
+    def _names(self, family: str) -> list[str]:
+        if family in self.vars:
+            return [family]
+        names = [f"{family}[{i + 1}]" for i in range(self.n)]
+        if names[0] not in self.vars:
+            raise ModelError(f"{self.path.name}: no variable {family} or {family}[1]")
+        return names
+
+    def _vrs(self, family: str) -> ctypes.Array:
+        vrs = [self.vars[name].valueReference for name in self._names(family)]
+        return (ctypes.c_uint * len(vrs))(*vrs)
+
+    def set_parameter(self, name: str, value) -> None:
+        names = self._names(name)
+        values = np.broadcast_to(np.asarray(value), (len(names),))
+        kind = self.vars[names[0]].type
+        vrs = [self.vars[k].valueReference for k in names]
+        setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
+                  "Boolean": self.fmu.setBoolean}[kind]
+        cast = {"Real": float, "Integer": int, "Boolean": bool}[kind]
+        self._call(setter, vrs, [cast(v) for v in values])
+
+    # -- stepping --------------------------------------------------------------------------
+    def set_torque(self, tau) -> None:
+        for i in range(self.n):
+            self._tau_buf[i] = tau[i]
+        try:
+            self._set_real(self._comp, self._tau_vr, self.n, self._tau_buf)
+        except Exception:  # fmpy raises on a status other than OK
+            raise PlantError(self.log[-1] if self.log else "fmi2SetReal failed") from None
+
+    def set_input(self, name: str, value) -> None:
+        self.set_parameter(name, value)
+
+    def step(self, h: float | None = None) -> None:
+        h = self.step_size if h is None else h
+        try:
+            self._do_step(self._comp, self.time, h, 1)
+        except Exception:  # fmpy raises on a status other than OK; the FMU logged why
+            raise PlantError(self.log[-1] if self.log else "fmi2DoStep failed") from None
+        self.time += h
+
+    def get(self, family: str) -> np.ndarray:
+        """The current values of `q`, `qd`, `d`, … (all joints), or of one scalar variable."""
+        entry = self._families.get(family)
+        if entry is None:
+            vrs = self._vrs(family)
+            kind = self.vars[self._names(family)[0]].type
+            if kind != "Real":
+                getter = {"Integer": self.fmu.getInteger, "Boolean": self.fmu.getBoolean}[kind]
+                return np.array(getter(list(vrs)), dtype=float)
+            buf = (ctypes.c_double * len(vrs))()
+            entry = (vrs, buf, np.ctypeslib.as_array(buf))
+            self._families[family] = entry
+        vrs, buf, view = entry
+        try:
+            self._get_real(self._comp, vrs, len(vrs), buf)
+        except Exception:
+            raise PlantError(self.log[-1] if self.log else "fmi2GetReal failed") from None
+        return view.copy()
+
+    def close(self) -> None:
+        if self.fmu is not None:
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - terminating after an error is best effort
+                pass
+            self.fmu.freeInstance()
+            self.fmu = None
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def __enter__(self) -> PlantFMU:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

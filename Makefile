@@ -21,6 +21,7 @@ $(VENV)/.test: pyproject.toml | $(BIN)/python
 
 demo: $(VENV)/.demo
 	$(BIN)/tvude model info
+	$(BIN)/tvude experiment all --out out/experiments
 
 test: $(VENV)/.test
 	$(BIN)/python -m pytest

@@ -33,7 +33,8 @@ from typing import Any
 
 from .errors import ModelError
 
-SECTIONS = ("robot", "joint_defaults", "joints", "controller", "plant", "sensors", "bus", "link")
+SECTIONS = ("robot", "joint_defaults", "joints", "controller", "plant", "experiment", "sensors",
+            "bus", "link")
 JOINT_KEYS = ("gear_ratio", "rotor_inertia", "armature", "coulomb", "viscous", "stribeck",
               "stribeck_velocity")
 

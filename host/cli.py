@@ -64,6 +64,50 @@ def cmd_fmu(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from tvude.host.experiments import (
+        SCENARIOS,
+        Progress,
+        Settings,
+        markdown_table,
+        metrics,
+        run_experiment,
+    )
+    from tvude.host.figures import all_figures, write_tables
+
+    scenarios = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
+    settings = Settings(rate=args.rate, payload=args.payload, release_at=args.release_at,
+                        duration=args.duration)
+    robot = _robot(args)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+    print(f"tvude experiment: {', '.join(scenarios)} × {', '.join(controllers)} on {robot.name}, "
+          f"{args.rate:g} Hz", file=sys.stderr)
+    exp = run_experiment(robot, scenarios, controllers, settings, out / "build", Progress())
+    for m in exp.ik_messages:
+        print(f"  IK: {m}", file=sys.stderr)
+    result = metrics(exp)
+    joints = [robot.joint_names[i] for i in exp.settings.joints]
+    table = markdown_table(result, joints)
+    (out / "metrics.md").write_text("# Metrics\n" + table)
+    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    figures = all_figures(exp, out)
+    tables = write_tables(exp, out)
+    print(table)
+    print("figures: " + ", ".join(str(p) for p in figures))
+    print("signals: " + ", ".join(str(p) for p in tables) + f"; metrics: {out / 'metrics.json'}")
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
@@ -92,6 +136,20 @@ def build_parser() -> argparse.ArgumentParser:
     fmu.add_argument("--out", required=True, help="the .fmu file to write")
     _add_robot_args(fmu)
     fmu.set_defaults(func=cmd_fmu)
+    ex = sub.add_parser("experiment", help="the paper's experiments in co-simulation: "
+                        "figures and metrics")
+    ex.add_argument("scenario", choices=("free", "static", "transient", "all"))
+    ex.add_argument("--controller", default="pd,ude,tvude",
+                    help="comma-separated: pd, ude, tvude (default: all three)")
+    ex.add_argument("--rate", type=float, default=1000.0, help="control rate, Hz")
+    ex.add_argument("--payload", type=float, default=1.0, help="unmodelled payload, kg")
+    ex.add_argument("--release-at", type=float, default=0.8, help="transient: release time, s")
+    ex.add_argument("--duration", type=float, default=None,
+                    help="recorded time, s (default 4 s; transient 2.5 s)")
+    ex.add_argument("--out", default="out/experiments", help="output folder")
+    ex.add_argument("--json", default=None, help="also write the metrics JSON here")
+    _add_robot_args(ex)
+    ex.set_defaults(func=cmd_experiment)
     return parser
 
 

@@ -62,6 +62,16 @@ class PlantFMU:
         self._get_real = self.fmu.fmi2GetReal
         self._set_real = self.fmu.fmi2SetReal
         self._comp = self.fmu.component
+        # The same C functions without fmpy's argument conversion and error check: plain
+        # addresses in, the status code out (for loops that move values by pointer).
+        P, S = ctypes.c_void_p, ctypes.c_size_t
+        self.raw_comp = int(ctypes.cast(self._comp, P).value)
+        self.raw_get_real = ctypes.CFUNCTYPE(ctypes.c_int, P, P, S, P)(("fmi2GetReal",
+                                                                        self.fmu.dll))
+        self.raw_set_real = ctypes.CFUNCTYPE(ctypes.c_int, P, P, S, P)(("fmi2SetReal",
+                                                                        self.fmu.dll))
+        self.raw_do_step = ctypes.CFUNCTYPE(ctypes.c_int, P, ctypes.c_double, ctypes.c_double,
+                                            ctypes.c_int)(("fmi2DoStep", self.fmu.dll))
 
     # -- set-up ----------------------------------------------------------------------------
     def _callbacks(self):

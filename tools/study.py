@@ -19,7 +19,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
 from tvude.codegen.model import load_robot
 from tvude.host.experiments import Settings, prepare, recovery_time, run_one
 

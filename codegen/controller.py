@@ -62,8 +62,12 @@ def _split(v, n, count):
     return [v[i * n:(i + 1) * n] for i in range(count)]
 
 
-def build_step(robot: Robot, controller: str) -> ca.Function:
-    """The discrete step of `controller` ('tvude', 'ude' or 'pd') as one SX function."""
+def build_step(robot: Robot, controller: str, first: bool | None = None) -> ca.Function:
+    """The discrete step of `controller` ('tvude', 'ude' or 'pd') as one SX function.
+
+    `first`: None gives the general step (it reads `started` from the state); True / False
+    give the step specialised for the first sample after a (re)start, and for every other one
+    — what the C core runs, so that the steady loop carries no start-up branches."""
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
     n, chain = robot.n, robot.chain
@@ -74,7 +78,8 @@ def build_step(robot: Robot, controller: str) -> ca.Function:
     d = ca.SX.sym("d", len(DERIVED) * n)
     a, b0, b1 = _split(d, n, 3)
     par = {name: L.param(p, name) for name in prm.NAMES}
-    first = 1 - L.started(x)
+    specialised_first = first is True
+    first = 1 - L.started(x) if first is None else float(first)
     e, ed, S, z, zd = sliding(q, qd, q_des, qd_des, qdd_des, par["eta"])
     st = {name: L.state(x, name) for name in STATE}
 
@@ -102,7 +107,8 @@ def build_step(robot: Robot, controller: str) -> ca.Function:
         started = 1
     x_next = ca.vertcat(*[new[name] for name in STATE], started)
     diag = ca.vertcat(e, S, d_hat, kappa, sat)
-    return ca.Function(f"{controller}_step", [q, qd, q_des, qd_des, qdd_des, x, p, d],
+    name = f"{controller}_step" + ("_first" if specialised_first and controller != "pd" else "")
+    return ca.Function(name, [q, qd, q_des, qd_des, qdd_des, x, p, d],
                        [tau, x_next, diag], [*SETPOINT_INPUTS, "x", "p", "d"],
                        ["tau", "x_next", "diag"], {"cse": True})
 

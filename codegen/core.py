@@ -69,7 +69,12 @@ class Core:
 
     @staticmethod
     def build(robot: Robot) -> Core:
-        fns = {f"{c}_step": build_step(robot, c) for c in CONTROLLERS}
+        """The steps specialised for the steady loop (`<c>_step`) and, for the estimators, for
+        the first sample after a (re)start (`<c>_step_first`)."""
+        fns = {f"{c}_step": build_step(robot, c, first=False) for c in CONTROLLERS}
+        for c in CONTROLLERS:
+            if c != "pd":
+                fns[f"{c}_step_first"] = build_step(robot, c, first=True)
         fns["derive"] = build_derive(robot)
         fns["gravity"] = build_gravity(robot)
         return Core({name: program(f) for name, f in fns.items()})
@@ -131,7 +136,9 @@ def render_header(robot: Robot, core: Core, params: prm.ControllerParams, single
 
 def _doc(name: str) -> str:
     return {"tvude_step": "TvUDE, eqs. (9)-(11), (16), (17), (19)",
+            "tvude_step_first": "TvUDE, the first sample after a (re)start",
             "ude_step": "UDE with constant gain, eqs. (9)-(11), (16), (17)",
+            "ude_step_first": "UDE, the first sample after a (re)start",
             "pd_step": "PD + model feedforward with Coulomb compensation",
             "derive": "UDE filter coefficients from the parameters",
             "gravity": "g(q), for the safe state"}[name]

@@ -46,13 +46,14 @@ def _rel(a, b):
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_host_c_equals_casadi(core_dir, default_arm, params, controller):
     lib = CoreLibrary.build(core_dir)
-    f = build_step(default_arm, controller)
-    raw = lib.raw(f"{controller}_step")
+    f = build_step(default_arm, controller)  # the general step: it reads `started`
+    raw = {1.0: lib.raw(f"{controller}_step"),  # the core's specialised ones
+           0.0: lib.raw(f"{controller}_step" + ("" if controller == "pd" else "_first"))}
     n = default_arm.n
     worst = 0.0
     for case in random_cases(default_arm, params, 1000, seed=10):
         tau, xn, dg = np.zeros(n), np.zeros(case[5].size), np.zeros(5 * n)
-        raw(*case, tau, xn, dg)
+        raw[float(case[5][-1])](*case, tau, xn, dg)
         for ours, ref in zip((tau, xn, dg), f(*case), strict=True):
             worst = max(worst, _rel(ours, np.asarray(ref).ravel()))
     assert worst < 1e-12
@@ -82,10 +83,11 @@ def test_single_precision_is_single_and_within_bound(core_single, default_arm, p
     lib = CoreLibrary.build(core_single)
     n = default_arm.n
     for controller in CONTROLLERS:
-        f = build_step(default_arm, controller)
+        f = build_step(default_arm, controller, first=False)
         raw = lib.raw(f"{controller}_step")
         worst = 0.0
         for case in random_cases(default_arm, params, 300, seed=11):
+            case[5][-1] = 1.0
             ins = [v.astype(np.float32) for v in case]
             tau = np.zeros(n, np.float32)
             raw(*ins, tau, np.zeros(case[5].size, np.float32), np.zeros(5 * n, np.float32))
@@ -226,11 +228,13 @@ def unhex(s):
 def hx(v):
     return binascii.hexlify(b''.join(struct.pack('<d', x) for x in v)).decode()
 
-fns = {{'tvude': gen.tvude_step, 'ude': gen.ude_step, 'pd': gen.pd_step}}
+fns = {{'tvude': gen.tvude_step, 'ude': gen.ude_step, 'pd': gen.pd_step,
+        'tvude0': gen.tvude_step_first, 'ude0': gen.ude_step_first, 'pd0': gen.pd_step}}
 for line in open({cases!r}):
     name, *args = line.split()
+    args = [unhex(a) for a in args]
     tau, xn, dg = [0.0] * gen.N, [0.0] * gen.NX, [0.0] * gen.NDIAG
-    fns[name](*[unhex(a) for a in args], tau, xn, dg)
+    fns[name + ('' if args[5][-1] else '0')](*args, tau, xn, dg)
     print(hx(tau), hx(xn), hx(dg))
 """
 

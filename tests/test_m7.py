@@ -15,7 +15,7 @@ from m7 import harness  # noqa: E402
 pytestmark = pytest.mark.skipif(harness.available() is not None,
                                 reason=str(harness.available()))
 LIBM = ("-DTVUDE_LIBM_TRIG",)
-NAMES = tuple(f"{c}_step" for c in CONTROLLERS)
+NAMES = tuple(f"{c}_step" for c in CONTROLLERS) + ("tvude_step_first", "ude_step_first")
 
 
 @pytest.fixture(scope="module")

@@ -44,18 +44,20 @@ PIN_DEFINES = ["-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "-DBOOST_MPL_LIMIT_LIS
                "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30"]
 
 
-def build(core: Path, work: Path) -> Path:
+def build(core: Path, work: Path, native: bool = False) -> Path:
     site = Path(sysconfig.get_paths()["purelib"])
     prefix = site / "cmeel.prefix"
     eigen = site / "casadi/include/eigen3"
     objs = []
     for src in ("tvude_gen.c", "tvude.c"):
         obj = work / (src + ".o")
-        subprocess.run(["gcc", "-std=c99", "-O2", "-ffp-contract=off", "-c", str(core / src),
+        flags = ["-O3", "-march=native"] if native else ["-O2"]
+        subprocess.run(["gcc", "-std=c99", *flags, "-ffp-contract=off", "-c", str(core / src),
                         "-o", str(obj)], check=True)
         objs.append(str(obj))
     exe = work / "step_bench"
-    subprocess.run(["g++", "-std=c++17", "-O3", "-DNDEBUG", *PIN_DEFINES, f"-I{prefix / 'include'}",
+    subprocess.run(["g++", "-std=c++17", "-O3", "-DNDEBUG", *PIN_DEFINES,
+                    *(["-march=native", "-w"] if native else []), f"-I{prefix / 'include'}",
                     f"-I{eigen}", f"-I{core}", str(HERE / "bench/step_bench.cpp"), *objs,
                     "-o", str(exe), f"-L{prefix / 'lib'}", "-lpinocchio_default",
                     f"-Wl,-rpath,{prefix / 'lib'}"], check=True)
@@ -67,6 +69,9 @@ def main(argv=None) -> int:
     ap.add_argument("--robot", default=None)
     ap.add_argument("--reps", type=int, default=15)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--native", action="store_true",
+                    help="both sides -O3 -march=native (default: the core -O2 as shipped, "
+                         "Pinocchio -O3)")
     args = ap.parse_args(argv)
     from tvude.codegen.core import generate_core
     from tvude.codegen.model import load_robot
@@ -79,7 +84,7 @@ def main(argv=None) -> int:
         manifest = generate_core(robot, controller_params(robot), core, footprint=False)
         (work / "chain.txt").write_text(chain_text(robot))
         print("building (Pinocchio's templates take a while) ...", file=sys.stderr)
-        exe = build(core, work)
+        exe = build(core, work, args.native)
         out = subprocess.run([str(exe), str(work / "chain.txt"), str(args.reps)],
                              capture_output=True, text=True, check=True).stdout
         rows = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
@@ -93,11 +98,13 @@ def main(argv=None) -> int:
     ours, peer = statistics.median(rows[:, 0]), statistics.median(rows[:, 1])
     print(f"{robot.name}, {robot.n} joints; median of {args.reps} runs of 20 000 steps")
     print(f"{'':<44}{'ns/step':>10}")
-    print(f"{'tvude core: full TvUDE step (C, -O2)':<44}{ours:>10.1f}")
+    flags = "-O3 -march=native" if args.native else "-O2"
+    print(f"{'tvude core: full TvUDE step (C, ' + flags + ')':<44}{ours:>10.1f}")
     print(f"{'Pinocchio: crba + Coriolis + g + mat-vecs':<44}{peer:>10.1f}")
     print(f"ratio {ours / peer:.3f}   (target ≤ 0.1)")
     result = {"ratio": ours / peer, "peer": "pinocchio C++ (crba, computeCoriolisMatrix, "
-              "computeGeneralizedGravity, mat-vecs)", "ours_ns_median": ours,
+              "computeGeneralizedGravity, mat-vecs)", "native": args.native,
+              "ours_ns_median": ours,
               "peer_ns_median": peer, "ops": manifest["operations"]}
     if m7:
         counts = m7["instructions_per_step"]

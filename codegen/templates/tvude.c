@@ -123,11 +123,11 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
     uint32_t saturated = 0;
     int32_t i;
     c->steps++;
-    if (all_finite(q, TVUDE_N)) {
+    acc = nonfinite_sum(q, TVUDE_N, 0);
+    if (acc == 0) {
         memcpy(c->q_good, q, sizeof c->q_good);
         c->have_good = 1;
     }
-    acc = nonfinite_sum(q, TVUDE_N, 0);
     acc = nonfinite_sum(qd, TVUDE_N, acc);
     acc = nonfinite_sum(q_des, TVUDE_N, acc);
     acc = nonfinite_sum(qd_des, TVUDE_N, acc);
@@ -137,19 +137,26 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
         safe_output(c, q, qd, tau);
         return c->status;
     }
-    switch (c->mode) {
-    case TVUDE_MODE_UDE:
-        tvude_gen_ude_step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, tau, x_next,
-                           c->diag);
-        break;
-    case TVUDE_MODE_PD:
-        tvude_gen_pd_step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, tau, x_next,
-                          c->diag);
-        break;
-    default:
-        tvude_gen_tvude_step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, tau, x_next,
-                             c->diag);
-        break;
+    {
+        /* the steady loop's steps carry no start-up branch: the first sample after a
+         * (re)start has its own */
+        const int first = x[TVUDE_X_STARTED] == 0;
+        void (*step)(const tvude_real *, const tvude_real *, const tvude_real *,
+                     const tvude_real *, const tvude_real *, const tvude_real *,
+                     const tvude_real *, const tvude_real *, tvude_real *, tvude_real *,
+                     tvude_real *);
+        switch (c->mode) {
+        case TVUDE_MODE_UDE:
+            step = first ? tvude_gen_ude_step_first : tvude_gen_ude_step;
+            break;
+        case TVUDE_MODE_PD:
+            step = tvude_gen_pd_step;
+            break;
+        default:
+            step = first ? tvude_gen_tvude_step_first : tvude_gen_tvude_step;
+            break;
+        }
+        step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, tau, x_next, c->diag);
     }
     /* the torque is checked; a non-finite state would show in the next step's torque */
     if (!all_finite(tau, TVUDE_N)) {

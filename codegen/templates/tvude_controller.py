@@ -23,6 +23,7 @@ BAD_OUTPUT = 0x08
 BAD_PARAMS = 0x10
 
 _STEPS = (gen.tvude_step, gen.ude_step, gen.pd_step)
+_FIRST = (gen.tvude_step_first, gen.ude_step_first, gen.pd_step)
 
 
 def _all_finite(v):
@@ -151,8 +152,9 @@ class Controller:
         if self.status & (SAFE | BAD_INPUT):
             self._safe(q, qd, tau)
             return self.status
-        _STEPS[self.mode](q, qd, q_des, qd_des, qdd_des, self.x, self.params, self.derived,
-                          tau, self.x_next, self.diag)
+        steps = _FIRST if self.x[gen.X_STARTED] == 0.0 else _STEPS
+        steps[self.mode](q, qd, q_des, qd_des, qdd_des, self.x, self.params, self.derived,
+                         tau, self.x_next, self.diag)
         if not (_all_finite(tau) and _all_finite(self.x_next)):
             self.status |= BAD_OUTPUT
             self._safe(q, qd, tau)

@@ -1,0 +1,166 @@
+"""The generated IK step (codegen/ik.py) on the host: compiled with gcc, called through ctypes.
+
+    lib = IKLibrary.build(robot)        # generates and compiles once, cached by content hash
+    ctx = lib.context(q0)               # one tvude_ik_ctx, its fields as numpy views
+    status = ctx.step()                 # reads ctx.pose, ctx.twist, ctx.accel (preallocated)
+
+The cache folder is $TVUDE_CACHE, else $XDG_CACHE_HOME/tvude, else ~/.cache/tvude (subfolder
+ik/<hash>/); it holds the generated sources beside the library, so they can be read.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from tvude.codegen.errors import ModelError
+from tvude.codegen.model import Robot
+
+HOST_FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off",
+              "-fPIC", "-shared"]
+_P = ctypes.c_void_p
+_D = ctypes.c_double
+_LIBS: dict[str, IKLibrary] = {}
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("TVUDE_CACHE") or (
+        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tvude")
+    return Path(root) / "ik"
+
+
+def _ptr(a: np.ndarray) -> ctypes.c_void_p:
+    return ctypes.c_void_p(a.ctypes.data)
+
+
+def ctx_type(n: int, npar: int) -> type[ctypes.Structure]:
+    """The ctypes twin of tvude_ik_ctx (same field order and types as codegen/ik.py)."""
+    fields = [("par", _D * npar), ("lim", _D * (5 * n)), ("q", _D * n), ("q_des", _D * n),
+              ("qd_des", _D * n), ("qdd_des", _D * n), ("err", _D * 6), ("sigma", _D),
+              ("act", ctypes.c_int8 * n), ("iterations", ctypes.c_int32),
+              ("steps", ctypes.c_uint32), ("status", ctypes.c_uint32)]
+    return type(f"tvude_ik_ctx_{n}", (ctypes.Structure,), {"_fields_": fields})
+
+
+class IKLibrary:
+    def __init__(self, path: Path, n: int, npar: int):
+        from tvude.codegen.ik import CTX_FIELDS
+
+        self.path, self.n, self.npar = path, n, npar
+        self.dll = ctypes.CDLL(str(path))
+        self.Ctx = ctx_type(n, npar)
+        assert tuple(f for f, _ in self.Ctx._fields_) == CTX_FIELDS
+        self.dll.tvude_ik_ctx_size.restype = ctypes.c_uint32
+        if ctypes.sizeof(self.Ctx) != self.dll.tvude_ik_ctx_size():
+            raise ModelError(f"{path}: tvude_ik_ctx layout differs from its ctypes twin")
+        self.dll.tvude_ik_init.argtypes = [_P, _P]
+        self.dll.tvude_ik_init.restype = None
+        self.dll.tvude_ik_step.argtypes = [_P] * 4
+        self.dll.tvude_ik_step.restype = ctypes.c_uint32
+        self.dll.tvude_ik_run.argtypes = [_P, ctypes.c_int32] + [_P] * 9
+        self.dll.tvude_ik_run.restype = ctypes.c_uint32
+
+    @staticmethod
+    def build(robot: Robot, build_dir: str | Path | None = None) -> IKLibrary:
+        from tvude.codegen.core import model_hash
+        from tvude.codegen.ik import NPAR, default_lim, render
+
+        model = model_hash(robot.chain) + default_lim(robot).tobytes().hex()
+        if model in _LIBS:  # this process built it already: skip generating it again
+            return _LIBS[model]
+        files = render(robot)
+        key = hashlib.sha256("\0".join(f"{k}\0{v}" for k, v in sorted(files.items()))
+                             .encode() + " ".join(HOST_FLAGS).encode()).hexdigest()[:16]
+        if key in _LIBS:
+            return _LIBS[key]
+        folder = Path(build_dir) if build_dir is not None else cache_dir()
+        out = folder / key
+        lib = out / "libtvude_ik.so"
+        if not lib.exists():
+            gcc = shutil.which("gcc") or shutil.which("cc")
+            if gcc is None:
+                raise ModelError("no C compiler (gcc) found to build the IK step for the host")
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=folder))
+            except OSError as exc:
+                raise ModelError(f"{folder}: cannot write the IK build here: "
+                                 f"{exc.strerror or exc}") from None
+            for name, text in files.items():
+                (tmp / name).write_text(text)
+            proc = subprocess.run([gcc, *HOST_FLAGS, "-o", str(tmp / lib.name),
+                                   str(tmp / "tvude_ik_gen.c"), str(tmp / "boxqp.c"), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise ModelError(f"the generated IK step does not compile: "
+                                 f"{proc.stderr.strip().splitlines()[0]}")
+            try:
+                tmp.rename(out)
+            except OSError:  # built meanwhile by another process: use theirs
+                shutil.rmtree(tmp, ignore_errors=True)
+        _LIBS[key] = _LIBS[model] = IKLibrary(lib, robot.n, NPAR)
+        return _LIBS[key]
+
+    def context(self, q0: np.ndarray | None = None) -> IKContext:
+        return IKContext(self, q0)
+
+
+class IKContext:
+    """One tvude_ik_ctx; `par`, `lim`, `q`, `q_des`, `qd_des`, `qdd_des`, `err`, `act` are
+    numpy views of its fields; `pose` (4x4), `twist` (6), `accel` (6) are the step's inputs."""
+
+    def __init__(self, lib: IKLibrary, q0: np.ndarray | None = None):
+        self.lib = lib
+        self.ctx = lib.Ctx()
+        self._p = ctypes.cast(ctypes.pointer(self.ctx), _P)
+        q = None if q0 is None else np.ascontiguousarray(q0, dtype=float)
+        lib.dll.tvude_ik_init(self._p, None if q is None else _ptr(q))
+        for name in ("par", "lim", "q", "q_des", "qd_des", "qdd_des", "err", "act"):
+            setattr(self, name, np.ctypeslib.as_array(getattr(self.ctx, name)))
+        self.pose, self.twist, self.accel = np.zeros((4, 4)), np.zeros(6), np.zeros(6)
+        self._args = (self._p, _ptr(self.pose), _ptr(self.twist), _ptr(self.accel))
+        self._step = lib.dll.tvude_ik_step
+
+    @property
+    def status(self) -> int:
+        return int(self.ctx.status)
+
+    @property
+    def sigma(self) -> float:
+        return float(self.ctx.sigma)
+
+    @property
+    def iterations(self) -> int:
+        return int(self.ctx.iterations)
+
+    def reset(self, q0: np.ndarray) -> None:
+        """Back to q0 with a cold QP (the parameters and limits stay)."""
+        self.q[:] = q0
+        self.qd_des[:] = 0.0
+        self.qdd_des[:] = 0.0
+        self.act[:] = 0
+        self.ctx.steps = 0
+        self.ctx.status = 0
+
+    def step(self) -> int:
+        return int(self._step(*self._args))
+
+    def run(self, pose: np.ndarray, twist: np.ndarray, accel: np.ndarray) -> dict:
+        """Steps over arrays of references (N x 4 x 4, N x 6, N x 6), all in C."""
+        k = pose.shape[0]
+        pose, twist, accel = (np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel))
+        n = self.lib.n
+        out = {"q_des": np.empty((k, n)), "qd_des": np.empty((k, n)),
+               "qdd_des": np.empty((k, n)), "err": np.empty((k, 6)), "sigma": np.empty(k),
+               "status": np.empty(k, dtype=np.uint32)}
+        self.lib.dll.tvude_ik_run(self._p, k, _ptr(pose), _ptr(twist), _ptr(accel),
+                                  *[_ptr(out[f]) for f in ("q_des", "qd_des", "qdd_des", "err",
+                                                           "sigma", "status")])
+        return out

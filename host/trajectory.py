@@ -1,0 +1,439 @@
+"""Trajectories: Cartesian straight lines, joint-space moves and holds, with smooth time scaling.
+
+```python
+line = CartesianLine.from_robot(robot, q0, p_target)          # orientation held
+line = CartesianLine(T0, T1, orientation="interpolate", v_max=0.2, profile="trapezoidal")
+traj = Trajectory([line, Hold(1.0)])                          # a hold keeps where it arrived
+s = traj.sample(0.3)            # CartesianSample: T (4x4), V, A (space twist and its rate)
+t, segs = traj.grid(1000.0)     # the control-rate time grid and each step's segment
+```
+
+Each segment runs along a path parameter s(t) ∈ [0, 1] with a time scaling: the minimum-jerk
+quintic (zero velocity and acceleration at both ends) or a trapezoidal velocity profile. A
+Cartesian line moves the tool point on the segment p0 → p1 and the orientation on the SO(3)
+geodesic R0 e^{[φ] s}, φ = log(R0ᵀR1), or holds R0. Twists are space twists V = (ω, v) with
+[V] = Ṫ T⁻¹, as `robot.jacobian` gives them (v is the velocity of the point at the base
+origin: the tool point moves at ṗ = v + ω × p); A = V̇. Units SI. Bad input raises ModelError
+with a one-line message.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from tvude.codegen.errors import ModelError
+
+PROFILES = ("minimum_jerk", "trapezoidal")
+MJ_PEAK_VEL, MJ_PEAK_ACC = 1.875, 10 / math.sqrt(3)  # of the quintic, for unit length and time
+
+
+# -- SO(3) -------------------------------------------------------------------------------------
+def skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """e^{[φ]} by Rodrigues' formula, with its series near 0."""
+    theta = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if theta < 1e-8:
+        return np.eye(3) + K + K @ K / 2
+    return np.eye(3) + math.sin(theta) / theta * K + (1 - math.cos(theta)) / theta**2 * K @ K
+
+
+def _exp_many(phi: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """e^{[φ s_k]} for every s_k (N, 3, 3)."""
+    theta = float(np.linalg.norm(phi))
+    if theta < 1e-12:
+        return np.tile(np.eye(3), (s.size, 1, 1))
+    K = skew(phi / theta)
+    a = theta * s
+    return (np.eye(3) + np.sin(a)[:, None, None] * K
+            + (1 - np.cos(a))[:, None, None] * (K @ K))
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """φ with e^{[φ]} = R, |φ| ≤ π; robust near 0 and π."""
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    c = (np.trace(R) - 1) / 2
+    s = np.linalg.norm(v) / 2
+    theta = math.atan2(s, c)
+    if s > 1e-6:
+        return theta / (2 * s) * v
+    if c > 0:
+        return (0.5 + theta**2 / 12) * v
+    B = ((R + R.T) / 2 - c * np.eye(3)) / (1 - c)
+    k = int(np.argmax(np.diag(B)))
+    axis = B[:, k] / math.sqrt(B[k, k])
+    return theta * (axis if axis @ v >= 0 else -axis)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    return float(np.linalg.norm(so3_log(R)))
+
+
+# -- input checks --------------------------------------------------------------------------------
+def _positive(value: float, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ModelError(f"{what} = {value!r}: not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ModelError(f"{what} = {value!r}: must be positive and finite")
+    return v
+
+
+def as_pose(T, what: str) -> np.ndarray:
+    """A 4x4 homogeneous pose, checked: finite, rotation orthonormal with det +1."""
+    a = np.asarray(T, dtype=float)
+    if a.shape != (4, 4):
+        raise ModelError(f"{what}: a pose is a 4x4 matrix, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ModelError(f"{what}: the pose has NaN or infinite entries")
+    R = a[:3, :3]
+    if (np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0
+            or np.abs(a[3] - [0, 0, 0, 1]).max() > 1e-12):
+        raise ModelError(f"{what}: not a rigid transform (rotation not orthonormal, or last row "
+                         "not 0 0 0 1)")
+    out = a.copy()
+    out[3] = [0, 0, 0, 1]
+    return out
+
+
+def as_vector(x, n: int | None, what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if n is not None and a.size != n:
+        raise ModelError(f"{what}: expected {n} values, got {a.size}")
+    if not np.isfinite(a).all():
+        raise ModelError(f"{what}: NaN or infinite values")
+    return a
+
+
+# -- time scaling -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MinimumJerk:
+    """s(t) = 10τ³ − 15τ⁴ + 6τ⁵, τ = t/T: zero velocity and acceleration at both ends.
+    Peak ṡ = 1.875/T, peak |s̈| = 5.77/T²."""
+
+    duration: float
+
+    def __post_init__(self):
+        _positive(self.duration, "duration")
+
+    @staticmethod
+    def fit(sd_max: float, sdd_max: float) -> MinimumJerk:
+        """The shortest quintic with ṡ ≤ sd_max and |s̈| ≤ sdd_max (for s ∈ [0, 1])."""
+        return MinimumJerk(max(MJ_PEAK_VEL / sd_max, math.sqrt(MJ_PEAK_ACC / sdd_max)))
+
+    def __call__(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        T = self.duration
+        tau = np.clip(np.asarray(t, dtype=float) / T, 0.0, 1.0)
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        sd = 30 * tau**2 * (1 - tau) ** 2 / T
+        sdd = 60 * tau * (1 - tau) * (1 - 2 * tau) / T**2
+        return s, sd, sdd
+
+
+@dataclass(frozen=True)
+class Trapezoidal:
+    """Constant acceleration sdd_max up to sd_max, cruise, symmetric braking (a triangle when
+    the cruise speed is not reached). Acceleration is discontinuous (a jerk impulse)."""
+
+    sd_max: float
+    sdd_max: float
+
+    def __post_init__(self):
+        _positive(self.sd_max, "velocity limit")
+        _positive(self.sdd_max, "acceleration limit")
+
+    @staticmethod
+    def with_duration(duration: float) -> Trapezoidal:
+        """The one-third rule: accelerate, cruise and brake for a third of `duration` each."""
+        T = _positive(duration, "duration")
+        return Trapezoidal(1.5 / T, 4.5 / T**2)
+
+    @property
+    def _peak(self) -> float:
+        return min(self.sd_max, math.sqrt(self.sdd_max))  # a triangle peaks at sqrt(a)
+
+    @property
+    def duration(self) -> float:
+        v = self._peak
+        return 1 / v + v / self.sdd_max
+
+    def __call__(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v, a = self._peak, self.sdd_max
+        ta, T = v / a, self.duration
+        t = np.clip(np.asarray(t, dtype=float), 0.0, T)
+        up, down = t < ta, t > T - ta
+        rest = T - t
+        s = np.where(up, a * t**2 / 2, np.where(down, 1 - a * rest**2 / 2, v * (t - ta / 2)))
+        sd = np.where(up, a * t, np.where(down, a * rest, v))
+        sdd = np.where(up, a, np.where(down, -a, 0.0))
+        return s, sd, sdd
+
+
+def time_scaling(profile: str, duration: float | None, lengths, v_max, a_max, what: str):
+    """A scaling for a segment: `duration` if given, else the fastest one that keeps every
+    length i within its limits v_max[i], a_max[i]."""
+    if profile not in PROFILES:
+        raise ModelError(f"{what}: profile {profile!r}: choose one of {', '.join(PROFILES)}")
+    if duration is not None:
+        d = _positive(duration, f"{what}: duration")
+        return MinimumJerk(d) if profile == "minimum_jerk" else Trapezoidal.with_duration(d)
+    L = np.abs(np.asarray(lengths, dtype=float))
+    v = np.broadcast_to(np.asarray(v_max, dtype=float), L.shape)
+    a = np.broadcast_to(np.asarray(a_max, dtype=float), L.shape)
+    for vi in np.concatenate([v, a]):
+        _positive(vi, f"{what}: a velocity or acceleration limit")
+    moving = L > 1e-12
+    if not moving.any():
+        raise ModelError(f"{what}: start and end coincide: give a duration, or use Hold")
+    sd_max = float(np.min(v[moving] / L[moving]))
+    sdd_max = float(np.min(a[moving] / L[moving]))
+    return MinimumJerk.fit(sd_max, sdd_max) if profile == "minimum_jerk" \
+        else Trapezoidal(sd_max, sdd_max)
+
+
+# -- samples -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CartesianSamples:
+    """At times t (N,): poses T (N, 4, 4), space twists V (N, 6) = (ω, v), their rates A."""
+
+    t: np.ndarray
+    T: np.ndarray
+    V: np.ndarray
+    A: np.ndarray
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.T[:, :3, 3]
+
+    @property
+    def pd(self) -> np.ndarray:
+        """The tool point's velocity, ṗ = v + ω × p."""
+        return self.V[:, 3:] + np.cross(self.V[:, :3], self.p)
+
+
+@dataclass(frozen=True)
+class JointSamples:
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+# -- segments ------------------------------------------------------------------------------------
+class CartesianLine:
+    """A straight line of the tool point from `start` (4x4) to `end` (4x4, or a position:
+    orientation held), the orientation interpolated on SO(3) or held.
+
+    Without `duration`, the fastest scaling within v_max [m/s], w_max [rad/s], a_max [m/s²],
+    alpha_max [rad/s²] is used."""
+
+    kind = "cartesian"
+
+    def __init__(self, start, end, *, orientation: str = "interpolate",
+                 duration: float | None = None, v_max: float = 0.25, w_max: float = 1.0,
+                 a_max: float = 1.0, alpha_max: float = 2.0, profile: str = "minimum_jerk"):
+        self.start = as_pose(start, "line start")
+        end_a = np.asarray(end, dtype=float)
+        if end_a.shape == (3,):
+            end_T = self.start.copy()
+            end_T[:3, 3] = as_vector(end_a, 3, "line end")
+            orientation = "hold" if orientation == "interpolate" else orientation
+        else:
+            end_T = as_pose(end_a, "line end")
+        if orientation not in ("interpolate", "hold"):
+            raise ModelError(f"line: orientation {orientation!r}: choose interpolate or hold")
+        self.phi = so3_log(self.start[:3, :3].T @ end_T[:3, :3])  # body-frame rotation
+        if orientation == "hold":
+            if np.linalg.norm(self.phi) > 1e-9:
+                raise ModelError(f"line: orientation='hold' but the end pose is turned by "
+                                 f"{np.linalg.norm(self.phi):.3g} rad; give a position or "
+                                 "orientation='interpolate'")
+            self.phi = np.zeros(3)
+        end_T[:3, :3] = self.start[:3, :3] @ so3_exp(self.phi)
+        self.end = end_T
+        self.orientation = orientation
+        self.delta = end_T[:3, 3] - self.start[:3, 3]
+        self.scaling = time_scaling(profile, duration,
+                                    [np.linalg.norm(self.delta), np.linalg.norm(self.phi)],
+                                    [v_max, w_max], [a_max, alpha_max], "line")
+
+    @staticmethod
+    def from_robot(robot, q0, end, **kw) -> CartesianLine:
+        """A line from the tool's pose at joint position q0 (the robot's FK, eq. 1)."""
+        q = as_vector(q0, robot.n, "q0")
+        return CartesianLine(np.asarray(robot.fk(q), dtype=float), end, **kw)
+
+    @property
+    def duration(self) -> float:
+        return self.scaling.duration
+
+    def sample(self, t) -> CartesianSamples:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        s, sd, sdd = self.scaling(t)
+        R0, p0 = self.start[:3, :3], self.start[:3, 3]
+        axis = R0 @ self.phi  # the space-frame rotation axis times the angle: constant
+        T = np.tile(np.eye(4), (t.size, 1, 1))
+        T[:, :3, :3] = R0 @ _exp_many(self.phi, s)
+        p = p0 + s[:, None] * self.delta
+        T[:, :3, 3] = p
+        w, alpha = sd[:, None] * axis, sdd[:, None] * axis
+        pd, pdd = sd[:, None] * self.delta, sdd[:, None] * self.delta
+        v = pd - np.cross(w, p)
+        a = pdd - np.cross(alpha, p) - np.cross(w, pd)
+        return CartesianSamples(t, T, np.hstack([w, v]), np.hstack([alpha, a]))
+
+
+class JointMove:
+    """A straight line in joint space from `start` to `end` (rad); without `duration`, the
+    fastest scaling within qd_max [rad/s] and qdd_max [rad/s²] (scalars or per joint)."""
+
+    kind = "joint"
+
+    def __init__(self, start, end, *, duration: float | None = None, qd_max=1.0, qdd_max=5.0,
+                 profile: str = "minimum_jerk"):
+        self.start = as_vector(start, None, "joint move start")
+        self.end = as_vector(end, self.start.size, "joint move end")
+        self.delta = self.end - self.start
+        self.scaling = time_scaling(profile, duration, self.delta, qd_max, qdd_max,
+                                    "joint move")
+
+    @property
+    def duration(self) -> float:
+        return self.scaling.duration
+
+    def with_start(self, start) -> JointMove:
+        """The same move (end, time scaling) from another start."""
+        out = copy.copy(self)
+        out.start = as_vector(start, self.end.size, "joint move start")
+        out.delta = self.end - out.start
+        return out
+
+    def sample(self, t) -> JointSamples:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        s, sd, sdd = self.scaling(t)
+        return JointSamples(t, self.start + s[:, None] * self.delta, sd[:, None] * self.delta,
+                            sdd[:, None] * self.delta)
+
+
+class Hold:
+    """Stay still for `duration`: at `pose` (4x4), at joint position `q`, or — with neither —
+    where the segment before it ends (resolved by `Trajectory`)."""
+
+    def __init__(self, duration: float, *, pose=None, q=None):
+        self._duration = _positive(duration, "hold: duration")
+        if pose is not None and q is not None:
+            raise ModelError("hold: give a pose or a joint position, not both")
+        self.pose = None if pose is None else as_pose(pose, "hold pose")
+        self.q = None if q is None else as_vector(q, None, "hold q")
+
+    @property
+    def kind(self) -> str | None:
+        return "cartesian" if self.pose is not None else "joint" if self.q is not None else None
+
+    @property
+    def duration(self) -> float:
+        return self._duration
+
+    @property
+    def start(self):
+        return self.pose if self.pose is not None else self.q
+
+    end = start
+
+    def resolve(self, previous) -> Hold:
+        if self.kind is not None:
+            return self
+        if previous is None:
+            raise ModelError("hold: the first segment must say where to hold (pose= or q=)")
+        if previous.kind == "cartesian":
+            return Hold(self._duration, pose=previous.end)
+        return Hold(self._duration, q=previous.end)
+
+    def sample(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        z6 = np.zeros((t.size, 6))
+        if self.pose is not None:
+            return CartesianSamples(t, np.tile(self.pose, (t.size, 1, 1)), z6, z6.copy())
+        zq = np.zeros((t.size, self.q.size))
+        return JointSamples(t, np.tile(self.q, (t.size, 1)), zq, zq.copy())
+
+
+Segment = CartesianLine | JointMove | Hold
+
+
+class Trajectory:
+    """Segments one after the other. Neighbours of the same kind must meet (within 1 µm /
+    1 µrad); where a joint segment meets a Cartesian one the IK checks it against the FK."""
+
+    def __init__(self, segments):
+        segs = list(segments) if not isinstance(segments, CartesianLine | JointMove | Hold) \
+            else [segments]
+        if not segs:
+            raise ModelError("trajectory: no segments")
+        out: list = []
+        for i, seg in enumerate(segs):
+            if not isinstance(seg, CartesianLine | JointMove | Hold):
+                raise ModelError(f"trajectory: segment {i + 1} is a {type(seg).__name__}, not "
+                                 "a CartesianLine, JointMove or Hold")
+            seg = seg.resolve(out[-1] if out else None) if isinstance(seg, Hold) else seg
+            if out and out[-1].kind == seg.kind:
+                _check_meet(out[-1], seg, i)
+            out.append(seg)
+        self.segments: tuple = tuple(out)
+        self.starts = np.concatenate([[0.0], np.cumsum([s.duration for s in out])])
+
+    @property
+    def duration(self) -> float:
+        return float(self.starts[-1])
+
+    def segment_at(self, t: float) -> int:
+        return int(np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0,
+                           len(self.segments) - 1))
+
+    def sample(self, t: float):
+        """The sample (CartesianSamples or JointSamples, one row) at time t (clipped)."""
+        if not math.isfinite(t):
+            raise ModelError(f"trajectory: time {t!r} is not finite")
+        i = self.segment_at(t)
+        local = min(max(t - self.starts[i], 0.0), self.segments[i].duration)
+        out = self.segments[i].sample(local)
+        return replace(out, t=np.array([t]))
+
+    def grid(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+        """The control-rate times k/rate, k = 0 … ceil(duration·rate), and each one's segment."""
+        rate = _positive(rate_hz, "rate_hz")
+        count = int(math.ceil(self.duration * rate - 1e-9)) + 1
+        t = np.arange(count) / rate
+        seg = np.clip(np.searchsorted(self.starts, t + 1e-12, side="right") - 1, 0,
+                      len(self.segments) - 1)
+        return t, seg
+
+    def sample_segment(self, i: int, t: np.ndarray):
+        """Segment i's samples at global times t."""
+        seg = self.segments[i]
+        out = seg.sample(np.clip(t - self.starts[i], 0.0, seg.duration))
+        return replace(out, t=np.asarray(t, dtype=float))
+
+
+def _check_meet(a, b, i: int) -> None:
+    if a.kind == "cartesian":
+        gap = np.linalg.norm(a.end[:3, 3] - b.start[:3, 3])
+        turn = rotation_angle(a.end[:3, :3].T @ b.start[:3, :3])
+        if gap > 1e-6 or turn > 1e-6:
+            raise ModelError(f"trajectory: segment {i + 1} starts {gap * 1e3:.3g} mm / "
+                             f"{turn * 1e3:.3g} mrad away from where segment {i} ends")
+    else:
+        if a.end.size != b.start.size:
+            raise ModelError(f"trajectory: segment {i + 1} has {b.start.size} joints, segment "
+                             f"{i} has {a.end.size}")
+        gap = np.abs(a.end - b.start).max()
+        if gap > 1e-6:
+            raise ModelError(f"trajectory: segment {i + 1} starts {gap:.3g} rad away from where "
+                             f"segment {i} ends")

@@ -43,6 +43,7 @@ from .controller import (
 from .emit import Program, c_literal, emit_c_function, emit_python_function, program
 from .errors import ModelError
 from .model import Robot
+from .outputs import atomic_folder
 
 TEMPLATES = Path(__file__).parent / "templates"
 PREFIX = "tvude_gen_"
@@ -328,16 +329,7 @@ def generate_core(robot: Robot, params: prm.ControllerParams, out_dir: str | Pat
     if precision not in ("double", "single"):
         raise ModelError(f"precision '{precision}': choose double or single")
     params.validate()
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ModelError(f"{out}: exists and is not an empty folder")
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
-    try:
+    with atomic_folder(out_dir) as tmp:
         single = precision == "single"
         core = Core.build(robot)
         digest = model_hash(robot.chain)
@@ -371,10 +363,4 @@ def generate_core(robot: Robot, params: prm.ControllerParams, out_dir: str | Pat
                       for f in sorted(tmp.rglob("*")) if f.is_file()},
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-        return manifest
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    return manifest

@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -46,9 +44,9 @@ import numpy as np
 
 from . import __version__
 from .emit import c_literal, emit_c_function, program
-from .errors import ModelError
 from .kinematics import fk, jacobian_space
 from .model import Robot
+from .outputs import atomic_folder
 
 TEMPLATES = Path(__file__).parent / "templates"
 PREFIX = "tvude_ik_gen_"
@@ -504,16 +502,8 @@ def render(robot: Robot, dt: float = 1e-3) -> dict[str, str]:
 def generate_ik(robot: Robot, out_dir: str | Path) -> dict:
     """Write the IK step's C into `out_dir` (created, must not exist or be empty), atomically;
     returns a manifest (sizes, operation counts, sha256 of every file)."""
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ModelError(f"{out}: exists and is not an empty folder")
     files = render(robot)
-    try:
-        out.resolve().parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.resolve().parent))
-    except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
-    try:
+    with atomic_folder(out_dir) as tmp:
         for name, text in files.items():
             (tmp / name).write_text(text)
         manifest = {"generator": f"tvude {__version__}", "n": robot.n, "npar": NPAR,
@@ -521,10 +511,4 @@ def generate_ik(robot: Robot, out_dir: str | Path) -> dict:
                     "files": {k: hashlib.sha256(v.encode()).hexdigest()
                               for k, v in files.items()}}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-        return manifest
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    return manifest

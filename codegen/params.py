@@ -49,6 +49,18 @@ PARAMS: tuple[Param, ...] = (
 NAMES = tuple(p.name for p in PARAMS)
 
 
+def check_number(label: str, v: float, check: str) -> None:
+    """One value against its check ('pos', 'nonneg', 'flag' or 'any'); a one-line error."""
+    if not math.isfinite(v):
+        raise ModelError(f"{label} = {v} is not finite")
+    if check == "pos" and not v > 0:
+        raise ModelError(f"{label} = {v:g} must be positive")
+    if check == "nonneg" and v < 0:
+        raise ModelError(f"{label} = {v:g} must be non-negative")
+    if check == "flag" and v not in (0.0, 1.0):
+        raise ModelError(f"{label} = {v:g} must be 0 or 1")
+
+
 def layout(n: int) -> dict[str, slice]:
     """Where each parameter sits in the flat vector."""
     out, i = {}, 0
@@ -88,15 +100,7 @@ class ControllerParams:
         """The same checks as `tvude_set_params` in the C core, with the place named."""
         for p in PARAMS:
             for i, v in enumerate(np.atleast_1d(self[p.name])):
-                label = f"{where}.{p.name}" + (f"[{i}]" if p.per_joint else "")
-                if not math.isfinite(v):
-                    raise ModelError(f"{label} = {v} is not finite")
-                if p.check == "pos" and not v > 0:
-                    raise ModelError(f"{label} = {v:g} must be positive")
-                if p.check == "nonneg" and v < 0:
-                    raise ModelError(f"{label} = {v:g} must be non-negative")
-                if p.check == "flag" and v not in (0.0, 1.0):
-                    raise ModelError(f"{label} = {v:g} must be 0 or 1")
+                check_number(f"{where}.{p.name}" + (f"[{i}]" if p.per_joint else ""), v, p.check)
         bad = np.nonzero(self["kappa_max"] < self["kappa"])[0]
         if bad.size:
             i = int(bad[0])

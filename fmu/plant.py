@@ -37,6 +37,7 @@ from tvude.codegen.errors import ModelError
 from tvude.codegen.kinematics import fk, jacobian_space
 from tvude.codegen.model import Robot
 from tvude.codegen.momentum import momentum_terms
+from tvude.codegen.params import check_number
 from tvude.codegen.rnea import rnea
 from tvude.codegen.spatial import Inertia
 
@@ -300,12 +301,7 @@ def check_plant_values(values: dict, where: str, n: int) -> None:
         items = list(np.atleast_1d(np.asarray(v, dtype=float)))
         for i, x in enumerate(items):
             label = f"{where}: {spec.name}" + (f"[{i + 1}]" if spec.per_joint else "")
-            if not np.isfinite(x):
-                raise ModelError(f"{label} = {x} is not finite")
-            if spec.check == "pos" and not x > 0:
-                raise ModelError(f"{label} = {x:g} must be positive")
-            if spec.check == "nonneg" and x < 0:
-                raise ModelError(f"{label} = {x:g} must be non-negative")
+            check_number(label, x, spec.check if spec.check != "delay" else "nonneg")
             if spec.check == "delay" and not (0 <= x <= MAX_DELAY and x == int(x)):
                 raise ModelError(f"{label} = {x:g} must be a whole number from 0 to {MAX_DELAY}")
 

@@ -115,6 +115,9 @@ def check_settings(robot: Robot, s: Settings, scenarios, controllers, internal_s
         raise ModelError("settle time must not be negative")
 
 
+_PLANNERS: dict = {}
+
+
 def plan_setpoints(robot: Robot, s: Settings, scenario: str) -> tuple[Setpoints, list[str]]:
     """The IK's setpoints for a scenario, the settle hold included at the front."""
     from .ik import CartesianIK
@@ -122,7 +125,10 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str) -> tuple[Setpoints,
 
     q0 = np.asarray(s.q0)
     total = s.settle + s.duration_of(scenario)
-    ik = CartesianIK(robot, rate_hz=s.rate)
+    key = (id(robot), s.rate)
+    ik = _PLANNERS.get(key)
+    if ik is None:  # building the IK's C takes a while: once per robot and rate
+        ik = _PLANNERS[key] = CartesianIK(robot, rate_hz=s.rate)
     if scenario == "transient":
         segments = [Hold(total, q=q0)]
     else:

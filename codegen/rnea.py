@@ -36,6 +36,9 @@ def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | Non
     perturbed or symbolic ones); `gravity=None` leaves g out."""
     bodies = chain.bodies if bodies is None else bodies
     armature = chain.armature if armature is None else armature
+    # The ½ of the polarised terms is folded into W: W is built from z/2 (it appears nowhere
+    # else), which saves the halving of every bias term (≈ 70 operations on six joints).
+    z = 0.5 * z
     zero = ca.SX.zeros(3, 1)
     wV, vV, wW, vW = zero, zero, zero, zero
     aw = zero
@@ -47,9 +50,9 @@ def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | Non
         wV, vV = T.twist_to_child(wV, vV)
         wW, vW = T.twist_to_child(wW, vW)
         aw, av = T.twist_to_child(aw, av)
-        # ½(ad_V A z + ad_W A q̇) = ½((ω_V z + ω_W q̇) × a, (v_V z + v_W q̇) × a)
-        bw = cross(0.5 * (wV * z[i] + wW * qd[i]), A)
-        bv = cross(0.5 * (vV * z[i] + vW * qd[i]), A)
+        # ½(ad_V A z + ad_W A q̇) = (ω_V z' + ω_W' q̇) × a, … with z' = z/2, W' = W/2
+        bw = cross(wV * z[i] + wW * qd[i], A)
+        bv = cross(vV * z[i] + vW * qd[i], A)
         wV = wV + A * qd[i]
         wW = wW + A * z[i]
         aw = aw + A * zd[i] + bw
@@ -65,20 +68,51 @@ def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | Non
         hWm, hWf = G.momentum(wW, vW)
         c1m, c1f = ad_star(wV, vV, hWm, hWf)
         c2m, c2f = ad_star(wW, vW, hVm, hVf)
-        m = m + 0.5 * (c1m + c2m) + m_child
-        f = f + 0.5 * (c1f + c2f) + f_child
+        m = m + (c1m + c2m) + m_child
+        f = f + (c1f + c2f) + f_child
         tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
         if i > 0:
             m_child, f_child = Ts[i].wrench_to_parent(m, f)
     return ca.vertcat(*tau)
 
 
-def rnea(chain: Chain, q, qd, qdd, **kw) -> ca.SX:
-    """Inverse dynamics, eq. (3): τ = M(q) q̈ + C(q, q̇) q̇ + g(q)."""
-    return rnea_bilinear(chain, q, qd, qd, qdd, **kw)
+def rnea(chain: Chain, q, qd, qdd, *, bodies: Sequence[Inertia] | None = None,
+         armature=None, gravity=GRAVITY) -> ca.SX:
+    """Inverse dynamics, eq. (3): τ = M(q) q̈ + C(q, q̇) q̇ + g(q) — the classical pass
+    (`rnea_bilinear` at z = q̇, without the polarisation's extra work):
+      V_i = Ad V_{i-1} + A_i q̇_i,  V̇_i = Ad V̇_{i-1} + ad_{V_i} A_i q̇_i + A_i q̈_i,
+      F_i = G_i V̇_i − ad_{V_i}ᵀ G_i V_i + Ad_{T_{i+1,i}}ᵀ F_{i+1},  τ_i = A_iᵀ F_i + arm_i q̈_i."""
+    bodies = chain.bodies if bodies is None else bodies
+    armature = chain.armature if armature is None else armature
+    zero = ca.SX.zeros(3, 1)
+    w, v, aw = zero, zero, zero
+    av = ca.SX(-gravity) if gravity is not None else zero
+    Ts = joint_transforms(chain, q)
+    fwd = []
+    for i, (T, a) in enumerate(zip(Ts, chain.axes, strict=True)):
+        A = ca.DM(a)
+        w, v = T.twist_to_child(w, v)
+        aw, av = T.twist_to_child(aw, av)
+        bw, bv = cross(w * qd[i], A), cross(v * qd[i], A)  # ad_V A q̇
+        w = w + A * qd[i]
+        aw, av = aw + A * qdd[i] + bw, av + bv
+        fwd.append((w, v, aw, av))
+    tau = [None] * chain.n
+    m_child, f_child = zero, zero
+    for i in reversed(range(chain.n)):
+        w, v, aw, av = fwd[i]
+        G = bodies[i]
+        m, f = G.momentum(aw, av)
+        hm, hf = G.momentum(w, v)
+        cm, cf = ad_star(w, v, hm, hf)
+        m, f = m + cm + m_child, f + cf + f_child
+        tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * qdd[i]
+        if i > 0:
+            m_child, f_child = Ts[i].wrench_to_parent(m, f)
+    return ca.vertcat(*tau)
 
 
 def gravity_torque(chain: Chain, q, **kw) -> ca.SX:
     """g(q) of eq. (3)."""
     zero = ca.SX.zeros(chain.n, 1)
-    return rnea_bilinear(chain, q, zero, zero, zero, **kw)
+    return rnea(chain, q, zero, zero, **kw)

@@ -174,7 +174,7 @@ def _trig(single: bool, pairs: bool, lone_sin: bool, lone_cos: bool) -> list[str
         "/* sin and cos of one argument from + - * only: identical bits on every IEEE-754",
         " * target (host, Cortex-M7) and no C library; error about an ulp. Meant for finite",
         f" * arguments below {limit} rad (the core's input guard sees to finiteness). */",
-        "static void tvude_sincos(tvude_real x, tvude_real *s, tvude_real *c) {",
+        "static inline void tvude_sincos(tvude_real x, tvude_real *s, tvude_real *c) {",
         f"    const tvude_real shifter = {shifter}; /* adding it rounds to an integer */",
         f"    tvude_real t = x * {lit(2 / math.pi)};",
         "    tvude_real big, k, r, x2, ks, kc;",

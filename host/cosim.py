@@ -66,14 +66,6 @@ class Run:
     meta: dict = field(default_factory=dict)
 
 
-def _ptr(a: np.ndarray, row: int = 0) -> int:
-    return a.ctypes.data + row * a.strides[0]
-
-
-def _why(plant: PlantFMU) -> str:
-    return plant.log[-1] if plant.log else "no message"
-
-
 def simulate(lib: CoreLibrary, plant: PlantFMU, controller: str, setpoints: Setpoints,
              params: np.ndarray, events: list[Event] | None = None,
              progress: Callable[[float], None] | None = None) -> Run:
@@ -96,22 +88,22 @@ def simulate(lib: CoreLibrary, plant: PlantFMU, controller: str, setpoints: Setp
     for family in PLANT_SIGNALS:
         vrs += [plant.vars[f"{family}[{i + 1}]"].valueReference for i in range(n)]
     vr_all = np.array(vrs, dtype=np.uint32)
-    vr_meas = vr_all[2 * n:4 * n].copy()  # q_meas, qd_meas
     vr_tau = np.array([plant.vars[f"tau[{i + 1}]"].valueReference for i in range(n)],
                       dtype=np.uint32)
     plant_log = np.zeros((K, len(vrs)))
     ctl_log = np.zeros((K, 5 * n))
     tau_log = np.zeros((K, n))
     status = np.zeros(K, dtype=np.uint32)
-    meas = np.zeros(2 * n)
     get_real, set_real, do_step = plant.raw_get_real, plant.raw_set_real, plant.raw_do_step
     comp = plant.raw_comp
     step_fn = lib.dll.tvude_step
     memmove = ctypes.memmove
     ctx = ctl._ctx_p.value
     diag_ptr, diag_bytes = ctl.diag.ctypes.data, ctl.diag.nbytes
-    p_vr_all, p_vr_meas, p_vr_tau = vr_all.ctypes.data, vr_meas.ctypes.data, vr_tau.ctypes.data
-    p_q, p_qd = meas.ctypes.data, meas.ctypes.data + 8 * n
+    p_vr_all, p_vr_tau = vr_all.ctypes.data, vr_tau.ctypes.data
+    # the controller reads the measurement where the log row has just received it
+    off_q = 8 * n * PLANT_SIGNALS.index("q_meas")
+    off_qd = 8 * n * PLANT_SIGNALS.index("qd_meas")
     sp_q, sp_qd, sp_qdd = (np.ascontiguousarray(a, dtype=float)
                            for a in (setpoints.q, setpoints.qd, setpoints.qdd))
     row_sp, row_plant, row_ctl = 8 * n, plant_log.strides[0], ctl_log.strides[0]
@@ -126,15 +118,17 @@ def simulate(lib: CoreLibrary, plant: PlantFMU, controller: str, setpoints: Setp
         while next_event < len(events) and events[next_event].time <= times[k] + 1e-12:
             plant.set_input(events[next_event].name, events[next_event].value)
             next_event += 1
-        if get_real(comp, p_vr_all, n_all, b_plant + k * row_plant) or \
-                get_real(comp, p_vr_meas, 2 * n, p_q):
-            raise ModelError(f"t = {t:g} s: the plant refused fmi2GetReal: {_why(plant)}")
+        row = b_plant + k * row_plant
+        if get_real(comp, p_vr_all, n_all, row):
+            raise ModelError(f"t = {t:g} s: the plant refused fmi2GetReal: "
+                             f"{plant.last_message()}")
         tau_p = b_tau + k * row_sp
-        status[k] = step_fn(ctx, p_q, p_qd, b_sp_q + k * row_sp, b_sp_qd + k * row_sp,
-                            b_sp_qdd + k * row_sp, tau_p)
+        status[k] = step_fn(ctx, row + off_q, row + off_qd, b_sp_q + k * row_sp,
+                            b_sp_qd + k * row_sp, b_sp_qdd + k * row_sp, tau_p)
         memmove(b_ctl + k * row_ctl, diag_ptr, diag_bytes)
         if set_real(comp, p_vr_tau, n, tau_p) or do_step(comp, t, T, 1):
-            raise ModelError(f"t = {t:g} s: the plant refused the step: {_why(plant)}")
+            raise ModelError(f"t = {t:g} s: the plant refused the step: "
+                             f"{plant.last_message()}")
         t += T
         if progress is not None and k % stride == 0:
             progress(k / K)

@@ -58,20 +58,21 @@ class PlantFMU:
         self._families: dict[str, tuple[ctypes.Array, np.ndarray]] = {}
         self._tau_vr = self._vrs("tau")
         self._tau_buf = (ctypes.c_double * self.n)()
-        self._do_step = self.fmu.fmi2DoStep
-        self._get_real = self.fmu.fmi2GetReal
-        self._set_real = self.fmu.fmi2SetReal
-        self._comp = self.fmu.component
-        # The same C functions without fmpy's argument conversion and error check: plain
-        # addresses in, the status code out (for loops that move values by pointer).
+        # fmpy instantiates; the per-step calls go straight to the FMU's C functions without
+        # fmpy's argument conversion: plain addresses in, the status code out, so that loops
+        # can move values by pointer (host/cosim.py).
         P, S = ctypes.c_void_p, ctypes.c_size_t
-        self.raw_comp = int(ctypes.cast(self._comp, P).value)
+        self.raw_comp = int(ctypes.cast(self.fmu.component, P).value)
         self.raw_get_real = ctypes.CFUNCTYPE(ctypes.c_int, P, P, S, P)(("fmi2GetReal",
                                                                         self.fmu.dll))
         self.raw_set_real = ctypes.CFUNCTYPE(ctypes.c_int, P, P, S, P)(("fmi2SetReal",
                                                                         self.fmu.dll))
         self.raw_do_step = ctypes.CFUNCTYPE(ctypes.c_int, P, ctypes.c_double, ctypes.c_double,
                                             ctypes.c_int)(("fmi2DoStep", self.fmu.dll))
+
+    def last_message(self, default: str = "no message") -> str:
+        """What the FMU logged last (why a call failed)."""
+        return self.log[-1] if self.log else default
 
     # -- set-up ----------------------------------------------------------------------------
     def _callbacks(self):
@@ -98,8 +99,7 @@ class PlantFMU:
         try:
             return fn(*args)
         except Exception as exc:  # fmpy raises on fmi2Error; the FMU logged why
-            why = self.log[-1] if self.log else str(exc)
-            raise PlantError(why) from None
+            raise PlantError(self.last_message(str(exc))) from None
 
     def _names(self, family: str) -> list[str]:
         if family in self.vars:
@@ -127,20 +127,17 @@ class PlantFMU:
     def set_torque(self, tau) -> None:
         for i in range(self.n):
             self._tau_buf[i] = tau[i]
-        try:
-            self._set_real(self._comp, self._tau_vr, self.n, self._tau_buf)
-        except Exception:  # fmpy raises on a status other than OK
-            raise PlantError(self.log[-1] if self.log else "fmi2SetReal failed") from None
+        if self.raw_set_real(self.raw_comp, ctypes.addressof(self._tau_vr), self.n,
+                             ctypes.addressof(self._tau_buf)):
+            raise PlantError(self.last_message("fmi2SetReal failed"))
 
     def set_input(self, name: str, value) -> None:
         self.set_parameter(name, value)
 
     def step(self, h: float | None = None) -> None:
         h = self.step_size if h is None else h
-        try:
-            self._do_step(self._comp, self.time, h, 1)
-        except Exception:  # fmpy raises on a status other than OK; the FMU logged why
-            raise PlantError(self.log[-1] if self.log else "fmi2DoStep failed") from None
+        if self.raw_do_step(self.raw_comp, self.time, h, 1):
+            raise PlantError(self.last_message("fmi2DoStep failed"))
         self.time += h
 
     def get(self, family: str) -> np.ndarray:
@@ -156,10 +153,9 @@ class PlantFMU:
             entry = (vrs, buf, np.ctypeslib.as_array(buf))
             self._families[family] = entry
         vrs, buf, view = entry
-        try:
-            self._get_real(self._comp, vrs, len(vrs), buf)
-        except Exception:
-            raise PlantError(self.log[-1] if self.log else "fmi2GetReal failed") from None
+        if self.raw_get_real(self.raw_comp, ctypes.addressof(vrs), len(vrs),
+                             ctypes.addressof(buf)):
+            raise PlantError(self.last_message("fmi2GetReal failed"))
         return view.copy()
 
     def close(self) -> None:

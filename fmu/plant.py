@@ -282,15 +282,12 @@ def plant_values(robot: Robot, table: dict | None = None) -> dict:
     for key, value in table.items():
         if key not in specs:
             raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(specs)})")
-        spec = specs[key]
-        if spec.per_joint:
-            arr = np.broadcast_to(np.asarray(value, dtype=float), (robot.n,)) \
-                if not isinstance(value, list) or len(value) == robot.n else None
-            if arr is None:
-                raise ModelError(f"{where}: {key} has {len(value)} values, expected {robot.n}")
-            values[key] = np.array(arr, dtype=float)
-        else:
+        if not specs[key].per_joint:
             values[key] = value
+        elif isinstance(value, list) and len(value) != robot.n:
+            raise ModelError(f"{where}: {key} has {len(value)} values, expected {robot.n}")
+        else:  # a list of n, or one number for every joint
+            values[key] = np.array(np.broadcast_to(np.asarray(value, dtype=float), (robot.n,)))
     check_plant_values(values, where, robot.n)
     return values
 
@@ -315,9 +312,10 @@ def perturbation_vector(values: dict, n: int) -> np.ndarray:
 
 
 def payload_vector(values: dict) -> np.ndarray:
-    keys = ("payload_mass", "payload_com_x", "payload_com_y", "payload_com_z", "payload_ixx",
-            "payload_iyy", "payload_izz", "payload_ixy", "payload_ixz", "payload_iyz")
-    return np.array([float(values[k]) for k in keys])
+    """The `payload` input of `bodies`, in PLANT_PARAMS's order (the C model reads the same
+    ten parameters in a row)."""
+    return np.array([float(values[p.name]) for p in PLANT_PARAMS
+                     if p.name.startswith("payload_")])
 
 
 def true_robot(robot: Robot, values: dict, payload: bool = False) -> Robot:

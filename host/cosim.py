@@ -47,6 +47,11 @@ class Setpoints:
             if a.shape != self.q.shape or not np.all(np.isfinite(a)):
                 raise ModelError(f"setpoints: {name} has shape {a.shape} or non-finite values")
 
+    def after(self, steps: int) -> Setpoints:
+        """The setpoints from step `steps` on, with that step as t = 0."""
+        return Setpoints(self.t[steps:] - self.t[steps], self.q[steps:], self.qd[steps:],
+                         self.qdd[steps:])
+
 
 @dataclass
 class Event:

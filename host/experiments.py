@@ -16,6 +16,7 @@ import math
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -115,20 +116,16 @@ def check_settings(robot: Robot, s: Settings, scenarios, controllers, internal_s
         raise ModelError("settle time must not be negative")
 
 
-_PLANNERS: dict = {}
-
-
-def plan_setpoints(robot: Robot, s: Settings, scenario: str) -> tuple[Setpoints, list[str]]:
-    """The IK's setpoints for a scenario, the settle hold included at the front."""
+def plan_setpoints(robot: Robot, s: Settings, scenario: str,
+                   ik=None) -> tuple[Setpoints, list[str]]:
+    """The IK's setpoints for a scenario, the settle hold included at the front. `ik`: a
+    CartesianIK for this robot and rate to reuse (building one compiles its C)."""
     from .ik import CartesianIK
     from .trajectory import CartesianLine, Hold, Trajectory
 
     q0 = np.asarray(s.q0)
     total = s.settle + s.duration_of(scenario)
-    key = (id(robot), s.rate)
-    ik = _PLANNERS.get(key)
-    if ik is None:  # building the IK's C takes a while: once per robot and rate
-        ik = _PLANNERS[key] = CartesianIK(robot, rate_hz=s.rate)
+    ik = CartesianIK(robot, rate_hz=s.rate) if ik is None else ik
     if scenario == "transient":
         segments = [Hold(total, q=q0)]
     else:
@@ -138,11 +135,10 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str) -> tuple[Setpoints,
                      Hold(max(total - s.settle - s.move_time, 1.0 / s.rate))]
     plan = ik.run(Trajectory(segments), q0)
     K = int(round(total * s.rate))
-    t = np.arange(K) / s.rate
-    take = (lambda a: np.asarray(a)[:K]) if len(plan.t) >= K else None
-    if take is None:
+    if len(plan.t) < K:
         raise ModelError(f"the IK plan is {len(plan.t)} steps long, {K} needed")
-    return Setpoints(t, take(plan.q_des), take(plan.qd_des), take(plan.qdd_des)), plan.messages
+    return (Setpoints(np.arange(K) / s.rate, plan.q_des[:K], plan.qd_des[:K], plan.qdd_des[:K]),
+            plan.messages)
 
 
 @dataclass
@@ -157,10 +153,17 @@ class Bench:
     plans: dict = field(default_factory=dict)
     messages: dict = field(default_factory=dict)
 
+    @cached_property
+    def ik(self):
+        """The IK planner, built (its C compiled) once for every scenario."""
+        from .ik import CartesianIK
+
+        return CartesianIK(self.robot, rate_hz=self.settings.rate)
+
     def plan(self, scenario: str) -> Setpoints:
         if scenario not in self.plans:
             self.plans[scenario], self.messages[scenario] = plan_setpoints(
-                self.robot, self.settings, scenario)
+                self.robot, self.settings, scenario, self.ik)
         return self.plans[scenario]
 
 
@@ -207,11 +210,8 @@ def run_experiment(robot: Robot, scenarios, controllers, settings: Settings, wor
     s = bench.settings
     exp = Experiment(s, robot)
     for sc in scenarios:
-        sp = bench.plan(sc)
+        exp.plans[sc] = bench.plan(sc).after(int(round(s.settle * s.rate)))
         exp.ik_messages += [f"{sc}: {m}" for m in bench.messages[sc]]
-        settle_steps = int(round(s.settle * s.rate))
-        exp.plans[sc] = Setpoints(sp.t[settle_steps:] - s.settle, sp.q[settle_steps:],
-                                  sp.qd[settle_steps:], sp.qdd[settle_steps:])
         exp.runs[sc] = {c: run_one(bench, sc, c, progress=progress) for c in controllers}
     return exp
 

@@ -47,7 +47,7 @@ def main(argv=None) -> int:
         total, ik, plant_only, ctl_only, peer = [], [], [], [], []
         for _ in range(args.reps):
             t0 = time.perf_counter()
-            sp, _ = plan_setpoints(robot, s, "free")
+            sp, _ = plan_setpoints(robot, s, "free", bench.ik)
             t1 = time.perf_counter()
             with PlantFMU(bench.fmu, {"q0": sp.q[0]}) as plant:
                 plant.set_input("payload_attached", False)
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
         f = build_step(robot, "tvude")
         d = np.asarray(build_derive(robot)(bench.params.vector)).ravel()
         for _ in range(max(2, args.reps // 2)):
-            sp, _ = plan_setpoints(robot, s, "free")
+            sp, _ = plan_setpoints(robot, s, "free", bench.ik)
             t0 = time.perf_counter()
             peer_loop(bench, f, d, sp)
             peer.append(time.perf_counter() - t0)

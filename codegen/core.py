@@ -288,13 +288,8 @@ def _compile_footprint(out: Path) -> dict:
     if not gcc or not size:
         return {"flash_bytes": None, "note": "arm-none-eabi-gcc not found"}
     with tempfile.TemporaryDirectory() as tmp:
-        objs = []
-        for src in ("tvude_gen.c", "tvude.c"):
-            obj = Path(tmp) / (src + ".o")
-            subprocess.run([gcc, *M7_FLAGS, "-c", str(out / src), "-o", str(obj),
-                            "-fstack-usage"], check=True, capture_output=True, cwd=tmp)
-            objs.append(str(obj))
-        text = subprocess.run([size, "-A", *objs], check=True, capture_output=True,
+        objs = compile_m7(out, Path(tmp), ("-fstack-usage",))
+        text = subprocess.run([size, "-A", *map(str, objs)], check=True, capture_output=True,
                               text=True).stdout
         stack = 0
         for su in Path(tmp).glob("*.su"):
@@ -311,6 +306,18 @@ def _compile_footprint(out: Path) -> dict:
 
 M7_FLAGS = ["-mcpu=cortex-m7", "-mfpu=fpv5-d16", "-mfloat-abi=hard", "-mthumb", "-O2",
             "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+CORE_SOURCES = ("tvude_gen.c", "tvude.c")
+
+
+def compile_m7(core_dir: Path, work: Path, extra: tuple[str, ...] = ()) -> list[Path]:
+    """The core's objects for the Cortex-M7 (arm-none-eabi-gcc, M7_FLAGS), built in `work`."""
+    objs = []
+    for src in CORE_SOURCES:
+        obj = work / (src + ".o")
+        subprocess.run(["arm-none-eabi-gcc", *M7_FLAGS, *extra, "-c", str(core_dir / src),
+                        "-o", str(obj)], check=True, capture_output=True, cwd=work)
+        objs.append(obj)
+    return objs
 
 
 def ctx_bytes(n: int, single: bool) -> int:

@@ -16,6 +16,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+from tvude.codegen.core import CORE_SOURCES
 from tvude.codegen.errors import ModelError
 
 HOST_FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off",
@@ -51,7 +52,7 @@ class CoreLibrary:
     def build(core_dir: str | Path, extra_flags: tuple[str, ...] = ()) -> CoreLibrary:
         core = Path(core_dir)
         manifest = __import__("json").loads((core / "manifest.json").read_text())
-        sources = [core / "tvude_gen.c", core / "tvude.c"]
+        sources = [core / name for name in CORE_SOURCES]
         key = hashlib.sha256(b"".join(s.read_bytes() for s in sources + [core / "tvude.h",
                                       core / "tvude_gen.h"]) + " ".join(extra_flags).encode())
         out = core / "build" / f"libtvude-{key.hexdigest()[:12]}.so"

@@ -15,9 +15,10 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from tvude.codegen.core import CORE_SOURCES, M7_FLAGS, compile_m7
+
 HERE = Path(__file__).parent
-CFLAGS = ["-mcpu=cortex-m7", "-mfpu=fpv5-d16", "-mfloat-abi=hard", "-mthumb", "-O2",
-          "-std=c99", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+CFLAGS = M7_FLAGS
 MARKERS_C = """
 #include "m7_markers.h"
 void m7_mark_begin(void) { __asm volatile("" ::: "memory"); }
@@ -46,12 +47,20 @@ class Run:
     instructions: int | None = None
 
 
-def build(core_dir: Path, main_c: str, out_dir: Path, defines: tuple[str, ...] = (),
-          extra_sources: tuple[Path, ...] = ()) -> Path:
+def _sources(core_dir: Path, main_c: str, out_dir: Path,
+             extra_sources: tuple[Path, ...]) -> list[str]:
+    """Write the program and the markers; the C files to build, core included."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "main.c").write_text(main_c)
     (out_dir / "m7_markers.c").write_text(MARKERS_C)
     (out_dir / "m7_markers.h").write_text(MARKERS_H)
+    return [str(out_dir / "m7_markers.c"), str(out_dir / "main.c"),
+            *(str(core_dir / s) for s in CORE_SOURCES), *map(str, extra_sources)]
+
+
+def build(core_dir: Path, main_c: str, out_dir: Path, defines: tuple[str, ...] = (),
+          extra_sources: tuple[Path, ...] = ()) -> Path:
+    sources = _sources(core_dir, main_c, out_dir, extra_sources)
     elf = out_dir / "test.elf"
     # the start-up's vector table casts the stack address to a handler: not ISO C, so it is
     # the one file built without -pedantic
@@ -63,9 +72,7 @@ def build(core_dir: Path, main_c: str, out_dir: Path, defines: tuple[str, ...] =
         raise RuntimeError(f"arm-none-eabi-gcc failed on startup.c:\n{proc.stderr}")
     cmd = ["arm-none-eabi-gcc", *CFLAGS, *defines, "--specs=rdimon.specs",
            "-T", str(HERE / "mps2_an500.ld"), "-I", str(core_dir), "-I", str(out_dir),
-           str(startup), str(out_dir / "m7_markers.c"), str(out_dir / "main.c"),
-           str(core_dir / "tvude_gen.c"), str(core_dir / "tvude.c"), *map(str, extra_sources),
-           "-lm", "-o", str(elf)]
+           str(startup), *sources, "-lm", "-o", str(elf)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"arm-none-eabi-gcc failed:\n{proc.stderr}")
@@ -75,15 +82,11 @@ def build(core_dir: Path, main_c: str, out_dir: Path, defines: tuple[str, ...] =
 def build_host(core_dir: Path, main_c: str, out_dir: Path, defines: tuple[str, ...] = (),
                extra_sources: tuple[Path, ...] = ()) -> Path:
     """The same program for the host (gcc), for bit-for-bit comparison."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "main.c").write_text(main_c)
-    (out_dir / "m7_markers.c").write_text(MARKERS_C)
-    (out_dir / "m7_markers.h").write_text(MARKERS_H)
+    sources = _sources(core_dir, main_c, out_dir, extra_sources)
     exe = out_dir / "test_host"
     cmd = ["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
-           "-ffp-contract=off", *defines, "-I", str(core_dir), "-I", str(out_dir),
-           str(out_dir / "m7_markers.c"), str(out_dir / "main.c"), str(core_dir / "tvude_gen.c"),
-           str(core_dir / "tvude.c"), *map(str, extra_sources), "-lm", "-o", str(exe)]
+           "-ffp-contract=off", *defines, "-I", str(core_dir), "-I", str(out_dir), *sources,
+           "-lm", "-o", str(exe)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"gcc failed:\n{proc.stderr}")
@@ -146,13 +149,8 @@ def sizes(elf: Path) -> dict[str, int]:
 def object_sizes(core_dir: Path) -> dict[str, int]:
     """.text/.data/.bss of the core alone (tvude_gen.c + tvude.c) for the Cortex-M7."""
     with tempfile.TemporaryDirectory() as tmp:
-        objs = []
-        for src in ("tvude_gen.c", "tvude.c"):
-            obj = Path(tmp) / (src + ".o")
-            subprocess.run(["arm-none-eabi-gcc", *CFLAGS, "-c", str(core_dir / src), "-o",
-                            str(obj)], check=True, capture_output=True)
-            objs.append(str(obj))
-        out = subprocess.run(["arm-none-eabi-size", "-t", *objs], capture_output=True,
+        objs = compile_m7(core_dir, Path(tmp))
+        out = subprocess.run(["arm-none-eabi-size", "-t", *map(str, objs)], capture_output=True,
                              text=True, check=True).stdout
     total = out.strip().splitlines()[-1].split()
     return {"text": int(total[0]), "data": int(total[1]), "bss": int(total[2])}

@@ -82,7 +82,7 @@ def experiment_defaults(robot: Robot, s: Settings) -> Settings:
     return replace(s, q0=tuple(q0), displacement=tuple(disp), joints=tuple(joints))
 
 
-def check_settings(robot: Robot, s: Settings, scenarios, controllers, internal_step: float):
+def check_settings(s: Settings, scenarios, controllers, internal_step: float):
     """Every check before any simulation runs; one line each."""
     for sc in scenarios:
         if sc not in SCENARIOS:
@@ -175,7 +175,7 @@ def prepare(robot: Robot, scenarios, controllers, settings: Settings, work: Path
 
     values = plant_values(robot, plant_table)
     s = experiment_defaults(robot, settings)
-    check_settings(robot, s, scenarios, controllers, float(values["internal_step"]))
+    check_settings(s, scenarios, controllers, float(values["internal_step"]))
     params = controller_params(robot)
     params["T"] = 1.0 / s.rate
     params.validate()

@@ -16,7 +16,8 @@ from __future__ import annotations
 import casadi as ca
 
 
-def gain_step(kappa, s, T, lam, sigma, kappa_min, kappa_max, phi_abs):
+def gain_step(kappa, s, lam_T, sigma, kappa_min, kappa_max, phi_abs):
+    """One step of eq. (19); `lam_T` = λ T, a derived parameter (one product less a step)."""
     phi = ca.if_else(phi_abs, ca.fabs(s), s)
-    kappa_next = kappa + T * lam * (phi - sigma * kappa)
+    kappa_next = kappa + lam_T * (phi - sigma * kappa)
     return ca.fmin(ca.fmax(kappa_next, kappa_min), kappa_max)

@@ -29,11 +29,13 @@ from .adaptive_gain import gain_step
 from .model import Robot
 from .momentum import momentum_terms
 from .rnea import gravity_torque
-from .torque_law import pd_ff_law, saturate, sliding, ude_law
+from .torque_law import CORIOLIS, pd_ff_law, saturate, sliding, ude_law
 from .ude import filter_coefficients, ude_step
 
 STATE = ("P_f", "H_f", "tau_f", "P_prev", "H_prev", "tau_prev", "kappa")  # n each, then started
-DERIVED = ("a", "b0", "b1")
+# computed once per parameter change: the filter coefficients, and 1/k, 1 − a, λT so that the
+# loop multiplies instead of dividing and does not recompute products of parameters
+DERIVED = ("a", "b0", "b1", "inv_k", "one_minus_a", "lam_T")
 DIAG = ("e", "S", "d_hat", "kappa", "sat")
 CONTROLLERS = ("tvude", "ude", "pd")
 SETPOINT_INPUTS = ("q", "qd", "q_des", "qd_des", "qdd_des")
@@ -62,21 +64,26 @@ def _split(v, n, count):
     return [v[i * n:(i + 1) * n] for i in range(count)]
 
 
-def build_step(robot: Robot, controller: str, first: bool | None = None) -> ca.Function:
+def build_step(robot: Robot, controller: str, first: bool | None = None,
+               coriolis: str = "slotine-li") -> ca.Function:
     """The discrete step of `controller` ('tvude', 'ude' or 'pd') as one SX function.
 
     `first`: None gives the general step (it reads `started` from the state); True / False
     give the step specialised for the first sample after a (re)start, and for every other one
-    — what the C core runs, so that the steady loop carries no start-up branches."""
+    — what the C core runs, so that the steady loop carries no start-up branches.
+    `coriolis`: the factorisation of C in the torque law (`torque_law.CORIOLIS`)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
+    if coriolis not in CORIOLIS:
+        raise ValueError(f"unknown Coriolis factorisation '{coriolis}' "
+                         f"(known: {', '.join(CORIOLIS)})")
     n, chain = robot.n, robot.chain
     L = Layout(n)
     q, qd, q_des, qd_des, qdd_des = (ca.SX.sym(name, n) for name in SETPOINT_INPUTS)
     x = ca.SX.sym("x", state_size(n))
     p = ca.SX.sym("p", prm.size(n))
     d = ca.SX.sym("d", len(DERIVED) * n)
-    a, b0, b1 = _split(d, n, 3)
+    a, b0, b1, inv_k, one_minus_a, lam_T = _split(d, n, len(DERIVED))
     par = {name: L.param(p, name) for name in prm.NAMES}
     specialised_first = first is True
     first = 1 - L.started(x) if first is None else float(first)
@@ -95,13 +102,13 @@ def build_step(robot: Robot, controller: str, first: bool | None = None) -> ca.F
         Pm, Hm = momentum_terms(chain, q, qd)
         d_hat, Pf, Hf, tauf = ude_step(Pm, Hm, st["P_prev"], st["H_prev"], st["tau_prev"],
                                        st["P_f"], st["H_f"], st["tau_f"], first,
-                                       par["warm_start"], par["k"], a, b0, b1)
+                                       par["warm_start"], inv_k, a, b0, b1, one_minus_a)
         kappa = par["kappa"]
         if controller == "tvude":
             kappa_prev = ca.if_else(first, par["kappa"], st["kappa"])
-            kappa = gain_step(kappa_prev, S, par["T"], par["lam"], par["sigma"],
+            kappa = gain_step(kappa_prev, S, lam_T, par["sigma"],
                               par["kappa"], par["kappa_max"], par["phi_abs"])
-        tau_cmd = ude_law(chain, q, qd, z, zd, S, d_hat, kappa)
+        tau_cmd = ude_law(chain, q, qd, z, zd, S, d_hat, kappa, coriolis)
         tau, sat = saturate(tau_cmd, par["tau_max"])
         new = dict(P_f=Pf, H_f=Hf, tau_f=tauf, P_prev=Pm, H_prev=Hm, tau_prev=tau, kappa=kappa)
         started = 1
@@ -117,9 +124,11 @@ def build_derive(robot: Robot) -> ca.Function:
     """Derived parameters (UDE filter coefficients), computed when the parameters change."""
     n = robot.n
     p = ca.SX.sym("p", prm.size(n))
-    T, k = Layout(n).param(p, "T"), Layout(n).param(p, "k")
-    a, b0, b1 = filter_coefficients(T, k)
-    return ca.Function("derive", [p], [ca.vertcat(a, b0, b1)], ["p"], ["d"], {"cse": True})
+    T, k, lam = (Layout(n).param(p, name) for name in ("T", "k", "lam"))
+    a, b0, b1, one_minus_a = filter_coefficients(T, k)
+    derived = dict(a=a, b0=b0, b1=b1, inv_k=1 / k, one_minus_a=one_minus_a, lam_T=lam * T)
+    return ca.Function("derive", [p], [ca.vertcat(*(derived[name] for name in DERIVED))],
+                       ["p"], ["d"], {"cse": True})
 
 
 def build_gravity(robot: Robot) -> ca.Function:

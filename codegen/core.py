@@ -40,14 +40,23 @@ from .controller import (
     build_step,
     state_size,
 )
-from .emit import Program, c_literal, emit_c_function, emit_python_function, program
+from .emit import C_MIN_MAX, Program, c_literal, emit_c_function, emit_python_function, program
 from .errors import ModelError
 from .model import Robot
 from .outputs import atomic_folder
+from .torque_law import CORIOLIS
 
 TEMPLATES = Path(__file__).parent / "templates"
 PREFIX = "tvude_gen_"
 CHECK_CODES = {"pos": 1, "nonneg": 2, "flag": 3}
+# fdlibm's minimax kernels on [−π/4, π/4] (s_sin.c's k_sin.c S1–S6, k_cos.c C1–C6):
+# sin r = r + r³ Σ S_i r^{2(i−1)}, cos r = 1 − r²/2 + r⁴ Σ C_i r^{2(i−1)}
+FDLIBM_SIN = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
+              -1.98412698298579493134e-04, 2.75573137070700676789e-06,
+              -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+FDLIBM_COS = (4.16666666666666019037e-02, -1.38888888888741095749e-03,
+              2.48015872894767294178e-05, -2.75573143513906633035e-07,
+              2.08757232129817482790e-09, -1.13596475577881948265e-11)
 
 
 def model_hash(chain: Chain) -> str:
@@ -69,13 +78,14 @@ class Core:
     programs: dict[str, Program]  # step functions, derive, gravity
 
     @staticmethod
-    def build(robot: Robot) -> Core:
+    def build(robot: Robot, coriolis: str = "slotine-li") -> Core:
         """The steps specialised for the steady loop (`<c>_step`) and, for the estimators, for
         the first sample after a (re)start (`<c>_step_first`)."""
-        fns = {f"{c}_step": build_step(robot, c, first=False) for c in CONTROLLERS}
+        fns = {f"{c}_step": build_step(robot, c, first=False, coriolis=coriolis)
+               for c in CONTROLLERS}
         for c in CONTROLLERS:
             if c != "pd":
-                fns[f"{c}_step_first"] = build_step(robot, c, first=True)
+                fns[f"{c}_step_first"] = build_step(robot, c, first=True, coriolis=coriolis)
         fns["derive"] = build_derive(robot)
         fns["gravity"] = build_gravity(robot)
         return Core({name: program(f) for name, f in fns.items()})
@@ -149,25 +159,28 @@ def _trig(single: bool, pairs: bool, lone_sin: bool, lone_cos: bool) -> list[str
     """sin and cos from + − × only: the same bits on every IEEE-754 machine (the host, the
     Cortex-M7), independent of the C library, and faster than it. Reduction by a three-part
     π/2 (Cody–Waite; the products are exact for |x| < 1e6 rad, 1e3 in single precision),
-    rounding by the 1.5·2^52 shifter, Taylor kernels on [−π/4, π/4] whose truncation error is
-    far below an ulp."""
+    rounding by the 1.5·2^52 shifter, then kernels on [−π/4, π/4]: in double, fdlibm's minimax
+    polynomials (k_sin.c, k_cos.c: degree 13 and 14, truncation below 2^−58, two terms fewer
+    than Taylor series of the same accuracy); in single, Taylor series."""
     def lit(v):
         return c_literal(v, single)
 
+    def taylor(powers):  # the coefficients of Σ (−1)^(i+1) r^k / k!
+        return [(-1) ** (i + 1) / math.factorial(k) for i, k in enumerate(powers)]
+
     if single:
         p = ("1.5708008f", "-4.4535846e-06f", "-8.705516e-10f")
-        sin_terms, cos_terms, limit = (3, 5, 7, 9), (2, 4, 6, 8, 10), "1e3f"
-        shifter, uint = "12582912.0f", "uint32_t"
+        sin_c, cos_c = taylor((3, 5, 7, 9)), taylor((2, 4, 6, 8, 10))
+        limit, shifter, uint = "1e3f", "12582912.0f", "uint32_t"
     else:
         p = ("1.5707963267341256", "6.077100506303966e-11", "2.0222662487959506e-21")
-        sin_terms, cos_terms, limit = (3, 5, 7, 9, 11, 13, 15, 17), \
-            (2, 4, 6, 8, 10, 12, 14, 16, 18), "1e6"
-        shifter, uint = "6755399441055744.0", "uint64_t"
+        sin_c, cos_c = FDLIBM_SIN, (-0.5, *FDLIBM_COS)
+        limit, shifter, uint = "1e6", "6755399441055744.0", "uint64_t"
 
-    def horner(terms):  # Σ (−1)^(i+1) r^k / k!, in x2 = r²
-        expr = lit((-1) ** len(terms) / math.factorial(terms[-1]))
-        for i in range(len(terms) - 2, -1, -1):
-            expr = f"{lit((-1) ** (i + 1) / math.factorial(terms[i]))} + x2 * ({expr})"
+    def horner(coefficients):  # c0 + x2 (c1 + x2 (…)), in x2 = r²
+        expr = lit(coefficients[-1])
+        for c in reversed(coefficients[:-1]):
+            expr = f"{lit(c)} + x2 * ({expr})"
         return expr
 
     sincos = [
@@ -187,8 +200,8 @@ def _trig(single: bool, pairs: bool, lone_sin: bool, lone_cos: bool) -> list[str
         "    k = big - shifter;",
         f"    r = ((x - k * {p[0]}) - k * {p[1]}) - k * {p[2]};",
         "    x2 = r * r;",
-        f"    ks = r + r * x2 * ({horner(sin_terms)});",
-        f"    kc = ONE + x2 * ({horner(cos_terms)});",
+        f"    ks = r + r * x2 * ({horner(sin_c)});",
+        f"    kc = ONE + x2 * ({horner(cos_c)});",
         "    switch (q) {",
         "    case 0: *s = ks; *c = kc; break;",
         "    case 1: *s = kc; *c = -ks; break;",
@@ -220,7 +233,7 @@ def c_preamble(programs: list[Program], single: bool) -> list[str]:
     fn = "#define FN(name) name##f" if single else "#define FN(name) name"
     out = ['#include <math.h>', "#include <stdint.h>", "#include <string.h>", "",
            "/* maths functions of the working precision */", fn,
-           "#define ZERO ((tvude_real)0)", "#define ONE ((tvude_real)1)", ""]
+           "#define ZERO ((tvude_real)0)", "#define ONE ((tvude_real)1)", "", *C_MIN_MAX]
     trig = [(k in prog.trig_pairs(), st.op) for prog in programs
             for k, st in enumerate(prog.steps) if st.op in (ca.OP_SIN, ca.OP_COS)]
     out += _trig(single, pairs=any(p for p, _ in trig),
@@ -329,16 +342,19 @@ def ctx_bytes(n: int, single: bool) -> int:
 
 def generate_core(robot: Robot, params: prm.ControllerParams, out_dir: str | Path,
                   precision: str = "double", extra: Callable[[Path], None] | None = None,
-                  footprint: bool = True) -> dict:
+                  footprint: bool = True, coriolis: str = "slotine-li") -> dict:
     """Write the core into `out_dir` (created; must not exist or be empty); return the
     manifest. `extra(tmp_dir)` may add files (the firmware's MicroPython module) before the
-    folder is moved into place."""
+    folder is moved into place. `coriolis` is the torque law's factorisation of C
+    (`torque_law.CORIOLIS`)."""
     if precision not in ("double", "single"):
         raise ModelError(f"precision '{precision}': choose double or single")
+    if coriolis not in CORIOLIS:
+        raise ModelError(f"coriolis '{coriolis}': choose {' or '.join(CORIOLIS)}")
     params.validate()
     with atomic_folder(out_dir) as tmp:
         single = precision == "single"
-        core = Core.build(robot)
+        core = Core.build(robot, coriolis)
         digest = model_hash(robot.chain)
         (tmp / "tvude_gen.h").write_text(render_header(robot, core, params, single, digest))
         (tmp / "tvude_gen.c").write_text(render_source(robot, core, params, single, digest))
@@ -361,6 +377,7 @@ def generate_core(robot: Robot, params: prm.ControllerParams, out_dir: str | Pat
             "sample_time_s": float(params["T"][0]),
             "precision": precision,
             "controllers": list(CONTROLLERS),
+            "coriolis": coriolis,
             "sizes": {"NX": state_size(robot.n), "NP": prm.size(robot.n),
                       "ND": len(DERIVED) * robot.n, "NDIAG": len(DIAG) * robot.n},
             "operations": {name: prog.n_ops for name, prog in core.programs.items()},

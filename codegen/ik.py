@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__
-from .emit import c_literal, emit_c_function, program
+from .emit import C_MIN_MAX, c_literal, emit_c_function, program
 from .kinematics import fk, jacobian_space
 from .model import Robot
 from .outputs import atomic_folder
@@ -486,7 +486,7 @@ def render(robot: Robot, dt: float = 1e-3) -> dict[str, str]:
          "#include <math.h>", "#include <string.h>", "", "#define FN(name) name",
          "#define ZERO ((tvude_real)0)", "#define ONE ((tvude_real)1)",
          "#define TVUDE_SIN(x) sin(x)", "#define TVUDE_COS(x) cos(x)",
-         "#define tvude_sincos(x, s, c) (*(s) = sin(x), *(c) = cos(x))", "",
+         "#define tvude_sincos(x, s, c) (*(s) = sin(x), *(c) = cos(x))", "", *C_MIN_MAX,
          "const tvude_real tvude_ik_default_par[TVUDE_IK_NPAR] = {"
          + ", ".join(_lit(v) for v in par) + "};",
          "const tvude_real tvude_ik_default_lim[5 * TVUDE_IK_N] = {"

@@ -30,7 +30,7 @@ from .errors import ModelError
 from .kinematics import fk, jacobian_body, jacobian_space
 from .momentum import momentum_terms
 from .ops import OpCount, count_ops
-from .rnea import gravity_torque, rnea, rnea_bilinear
+from .rnea import gravity_torque, rnea, rnea_bilinear, rnea_slotine_li
 from .spatial import Inertia
 
 ROBOTS = Path(__file__).parent / "robots"
@@ -125,10 +125,19 @@ class Robot:
 
     @cached_property
     def rnea_bilinear(self) -> ca.Function:
-        """M(q) ż + C(q, q̇) z + g(q): the model part of the torque law, eq. (17)."""
+        """M(q) ż + C(q, q̇) z + g(q) with the Christoffel C (eq. 17 with `--coriolis
+        christoffel`)."""
         q, qd, z, zd = self._sym("q", "qd", "z", "zd")
         return self._fn("rnea_bilinear", [q, qd, z, zd], ["q", "qd", "z", "zd"],
                         [rnea_bilinear(self.chain, q, qd, z, zd)], ["tau"])
+
+    @cached_property
+    def rnea_slotine_li(self) -> ca.Function:
+        """M(q) ż + C_SL(q, q̇) z + g(q), the Slotine–Li C (Ṁ = C_SL + C_SLᵀ): the model part of
+        the core's torque law, eq. (17)."""
+        q, qd, z, zd = self._sym("q", "qd", "z", "zd")
+        return self._fn("rnea_slotine_li", [q, qd, z, zd], ["q", "qd", "z", "zd"],
+                        [rnea_slotine_li(self.chain, q, qd, z, zd)], ["tau"])
 
     @cached_property
     def M(self) -> ca.Function:
@@ -193,14 +202,17 @@ class Robot:
 
     @cached_property
     def control_terms(self) -> ca.Function:
-        """What one control step needs from the model: M ż + C z + g, P and H, in one function
-        (so common subexpressions — sin/cos, rotations, link twists — are computed once)."""
+        """What one control step needs from the model: M ż + C z + g (the core's Slotine–Li
+        C), P and H, in one function (so common subexpressions — sin/cos, rotations, link
+        twists — are computed once)."""
         q, qd, z, zd = self._sym("q", "qd", "z", "zd")
         P, H = momentum_terms(self.chain, q, qd)
         return self._fn("control_terms", [q, qd, z, zd], ["q", "qd", "z", "zd"],
-                        [rnea_bilinear(self.chain, q, qd, z, zd), P, H], ["tau_model", "P", "H"])
+                        [rnea_slotine_li(self.chain, q, qd, z, zd), P, H],
+                        ["tau_model", "P", "H"])
 
-    FUNCTIONS = ("fk", "jacobian", "jacobian_body", "rnea", "rnea_bilinear", "M", "g", "C",
+    FUNCTIONS = ("fk", "jacobian", "jacobian_body", "rnea", "rnea_bilinear", "rnea_slotine_li",
+                 "M", "g", "C",
                  "C_times", "P", "H", "forward_dynamics", "kinetic_energy", "potential_energy",
                  "control_terms")
 

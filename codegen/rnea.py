@@ -1,12 +1,13 @@
-"""Recursive Newton–Euler algorithm on twists and wrenches (eq. 3), and its bilinear form.
+"""Recursive Newton–Euler algorithm on twists and wrenches (eq. 3), its bilinear form (the
+Christoffel C) and its Slotine–Li form (the cheaper C of the torque law).
 
 ``rnea_bilinear(q, q̇, z, ż) = M(q) ż + C(q, q̇) z + g(q)`` with the Christoffel-consistent C.
 It is the RNEA whose velocity-quadratic terms are polarised: wherever RNEA has a term B(V, V)
 quadratic in the link twists, this pass has ½(B(V, W) + B(W, V)), with V from q̇ and W from z.
 The result is bilinear and symmetric in (q̇, z) and equals C(q, q̇) q̇ at z = q̇ — the
 Christoffel matrix is the only C with C(q, q̇) z = C(q, z) q̇, so this is it (cf. Niemeyer &
-Slotine 1991; Echeandia & Wensing 2021). One O(n) pass gives the torque law's M ż + C z + g
-(eq. 17) at the cost of about one and a half RNEAs.
+Slotine 1991; Echeandia & Wensing 2021). One O(n) pass gives M ż + C z + g at the cost of
+about one and a half RNEAs; the torque law uses it with ``coriolis="christoffel"``.
 
 Per body i, in its joint frame (Lynch & Park §8.3, frames at the joints):
   V_i = Ad_{T_{i,i-1}} V_{i-1} + A_i q̇_i,           W_i likewise with z
@@ -70,6 +71,48 @@ def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | Non
         c2m, c2f = ad_star(wW, vW, hVm, hVf)
         m = m + (c1m + c2m) + m_child
         f = f + (c1f + c2f) + f_child
+        tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
+        if i > 0:
+            m_child, f_child = Ts[i].wrench_to_parent(m, f)
+    return ca.vertcat(*tau)
+
+
+def rnea_slotine_li(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | None = None,
+                    armature=None, gravity=GRAVITY) -> ca.SX:
+    """M(q) ż + C_SL(q, q̇) z + g(q) with the Slotine–Li factorisation of the Coriolis terms
+    (the recursive form of Niemeyer & Slotine 1991):
+      V_i = Ad V_{i-1} + A_i q̇_i,  W_i = Ad W_{i-1} + A_i z_i,
+      Ȧ_i = Ad Ȧ_{i-1} + A_i ż_i + ad_{V_i} A_i z_i,
+      F_i = G_i Ȧ_i − ad_{V_i}ᵀ G_i W_i + Ad_{T_{i+1,i}}ᵀ F_{i+1},  τ_i = A_iᵀ F_i + arm_i ż_i.
+    Per body this is C z = Jᵀ(G J̇ z + B(V) J z) with B(V) = G ad_V − ad_Vᵀ G, which is skew,
+    so C_SL + C_SLᵀ = Ṁ and C_SL q̇ is the Coriolis vector: the two properties the torque law
+    of eq. (17) and its proof (eq. 18, Theorem 1) use. It is not the Christoffel C
+    (`rnea_bilinear`: C z = C(q, z) q̇ as well), which is ≈ 200 operations dearer on six joints."""
+    bodies = chain.bodies if bodies is None else bodies
+    armature = chain.armature if armature is None else armature
+    zero = ca.SX.zeros(3, 1)
+    wV, vV, wW, vW, aw = zero, zero, zero, zero, zero
+    av = ca.SX(-gravity) if gravity is not None else zero
+    Ts = joint_transforms(chain, q)
+    fwd = []
+    for i, (T, a) in enumerate(zip(Ts, chain.axes, strict=True)):
+        A = ca.DM(a)
+        wV, vV = T.twist_to_child(wV, vV)
+        wW, vW = T.twist_to_child(wW, vW)
+        aw, av = T.twist_to_child(aw, av)
+        bw, bv = cross(wV * z[i], A), cross(vV * z[i], A)  # ad_V A z (A q̇_i × A z_i = 0)
+        wV = wV + A * qd[i]
+        wW = wW + A * z[i]
+        aw, av = aw + A * zd[i] + bw, av + bv
+        fwd.append((wV, vV, wW, vW, aw, av))
+    tau = [None] * chain.n
+    m_child, f_child = zero, zero
+    for i in reversed(range(chain.n)):
+        wV, vV, wW, vW, aw, av = fwd[i]
+        G = bodies[i]
+        m, f = G.momentum(aw, av)
+        cm, cf = ad_star(wV, vV, *G.momentum(wW, vW))
+        m, f = m + cm + m_child, f + cf + f_child
         tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
         if i > 0:
             m_child, f_child = Ts[i].wrench_to_parent(m, f)

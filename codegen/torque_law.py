@@ -3,8 +3,10 @@
 Eq. (16)-(17), with e = q − q_des:
   S = ė + η e,   z = q̇_des − η e,   ż = q̈_des − η ė,
   τ = −K S − d̂ + M(q) ż + C(q, q̇) z + g(q),
-whose closed loop is M Ṡ + C S = −K S + (d − d̂) (eq. 18). M ż + C z + g comes from one
-bilinear RNEA pass (`rnea.rnea_bilinear`).
+whose closed loop is M Ṡ + C S = −K S + (d − d̂) (eq. 18) for any C with C q̇ the Coriolis
+vector; its proof needs Ṁ = C + Cᵀ besides. M ż + C z + g comes from one RNEA-like pass:
+the Slotine–Li factorisation (`rnea.rnea_slotine_li`, the default: it has both properties and
+is the cheaper pass) or the Christoffel C (`rnea.rnea_bilinear`).
 
 Baseline (the paper's comparison, DESIGN §3):
   τ = −K_p e − K_d ė + RNEA(q_des, q̇_des, q̈_des) + f_c ⊙ tanh(q̇_des / ε).
@@ -18,7 +20,10 @@ from __future__ import annotations
 import casadi as ca
 
 from .chain import Chain
-from .rnea import rnea, rnea_bilinear
+from .rnea import rnea, rnea_bilinear, rnea_slotine_li
+
+# the factorisations of the Coriolis terms the torque law can use: M ż + C z + g
+CORIOLIS = {"slotine-li": rnea_slotine_li, "christoffel": rnea_bilinear}
 
 
 def sliding(q, qd, q_des, qd_des, qdd_des, eta):
@@ -30,9 +35,9 @@ def sliding(q, qd, q_des, qd_des, qdd_des, eta):
     return e, ed, S, z, zd
 
 
-def ude_law(chain: Chain, q, qd, z, zd, S, d_hat, kappa):
+def ude_law(chain: Chain, q, qd, z, zd, S, d_hat, kappa, coriolis: str = "slotine-li"):
     """Eq. (17), unsaturated."""
-    return -kappa * S - d_hat + rnea_bilinear(chain, q, qd, z, zd)
+    return -kappa * S - d_hat + CORIOLIS[coriolis](chain, q, qd, z, zd)
 
 
 def pd_ff_law(chain: Chain, e, ed, q_des, qd_des, qdd_des, kp, kd, fc, eps):

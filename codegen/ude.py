@@ -25,26 +25,30 @@ import casadi as ca
 
 
 def filter_coefficients(T, k):
-    """(a, b0, b1) of the exact discretisations above; computed once per parameter change."""
+    """(a, b0, b1, 1 − a) of the exact discretisations above; computed once per parameter
+    change."""
     x = T / k
     one_minus_a = -ca.expm1(-x)  # 1 − e^{−x} without cancellation
     a = 1 - one_minus_a
     b0 = 1 - one_minus_a / x
     b1 = one_minus_a / x - a
-    return a, b0, b1
+    return a, b0, b1, one_minus_a
 
 
-def ude_step(P, H, P_prev, H_prev, tau_prev, Pf, Hf, tauf, first, warm, k, a, b0, b1):
+def ude_step(P, H, P_prev, H_prev, tau_prev, Pf, Hf, tauf, first, warm, inv_k, a, b0, b1,
+             one_minus_a):
     """One UDE step: returns (d̂, P_f, H_f, τ_f) at the current sample.
 
-    `first` is 1 on the first step after a reset; `warm` selects the warm start."""
+    `first` is 1 on the first step after a reset; `warm` selects the warm start; `inv_k` is
+    1/k and `one_minus_a` 1 − a (derived parameters: the loop neither divides nor subtracts
+    constants)."""
     Pf_run = a * Pf + b0 * P + b1 * P_prev
     Hf_run = a * Hf + b0 * H + b1 * H_prev
-    tauf_run = a * tauf + (1 - a) * tau_prev
+    tauf_run = a * tauf + one_minus_a * tau_prev
     Pf0 = warm * P  # initial values: zero, or the first sample (warm start)
     Hf0 = warm * H
     Pf_new = ca.if_else(first, Pf0, Pf_run)
     Hf_new = ca.if_else(first, Hf0, Hf_run)
     tauf_new = ca.if_else(first, Hf0, tauf_run)
-    d_hat = (P - Pf_new) / k + Hf_new - tauf_new  # eq. (11)
+    d_hat = (P - Pf_new) * inv_k + Hf_new - tauf_new  # eq. (11)
     return d_hat, Pf_new, Hf_new, tauf_new

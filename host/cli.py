@@ -43,10 +43,11 @@ def cmd_codegen(args: argparse.Namespace) -> int:
 
     robot = _robot(args)
     manifest = generate_core(robot, controller_params(robot), args.out, precision=args.precision,
-                             extra=install_usermod)
+                             extra=install_usermod, coriolis=args.coriolis)
     ops = manifest["operations"]
     fp = manifest["footprint"] or {}
-    print(f"wrote {args.out}: {robot.name}, {robot.n} joints, {args.precision} precision")
+    print(f"wrote {args.out}: {robot.name}, {robot.n} joints, {args.precision} precision, "
+          f"{args.coriolis} Coriolis factorisation")
     print(f"  steps: tvude {ops['tvude_step']}, ude {ops['ude_step']}, pd {ops['pd_step']} ops;"
           f" RAM {manifest['ram_bytes']} B" +
           (f"; flash {fp['flash_bytes']} B (Cortex-M7, -O2)" if fp.get("flash_bytes") else ""))
@@ -129,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", required=True, help="output folder (created; must not exist or "
                      "be empty)")
     gen.add_argument("--precision", choices=("double", "single"), default="double")
+    gen.add_argument("--coriolis", choices=("slotine-li", "christoffel"), default="slotine-li",
+                     help="the torque law's C(q, q̇): Slotine–Li (default; Ṁ = C + Cᵀ, the "
+                     "cheaper pass) or the Christoffel matrix")
     _add_robot_args(gen)
     gen.set_defaults(func=cmd_codegen)
     fmu = sub.add_parser("fmu", help="build the plant (the true arm) as an FMI 2.0 "

@@ -59,10 +59,28 @@ def test_host_c_equals_casadi(core_dir, default_arm, params, controller):
     assert worst < 1e-12
 
 
+def test_christoffel_core_equals_casadi(tmp_path, default_arm, params):
+    """`--coriolis christoffel`: the same guarantees for the other factorisation of C."""
+    manifest = generate_core(default_arm, params, tmp_path / "core", footprint=False,
+                             coriolis="christoffel")
+    assert manifest["coriolis"] == "christoffel"
+    f = build_step(default_arm, "tvude", first=False, coriolis="christoffel")
+    shipped = build_step(default_arm, "tvude", first=False)
+    step = CoreLibrary.build(tmp_path / "core").raw("tvude_step")
+    n, worst, apart = default_arm.n, 0.0, 0.0
+    for case in random_cases(default_arm, params, 200, seed=11):
+        tau, xn, dg = np.zeros(n), np.zeros(case[5].size), np.zeros(5 * n)
+        step(*case, tau, xn, dg)
+        worst = max(worst, _rel(tau, np.asarray(f(*case)[0]).ravel()))
+        apart = max(apart, _rel(tau, np.asarray(shipped(*case)[0]).ravel()))
+    assert worst < 1e-12
+    assert apart > 1e-6  # it is the other law, not the shipped one again
+
+
 def test_host_c_derive_and_gravity(core_dir, default_arm, params):
     lib = CoreLibrary.build(core_dir)
     derive, gravity = build_derive(default_arm), build_gravity(default_arm)
-    d = np.zeros(18)
+    d = np.zeros(lib.sizes["ND"])
     lib.raw("derive")(params.vector.copy(), d)
     assert _rel(d, np.asarray(derive(params.vector)).ravel()) < 1e-15
     rng = np.random.default_rng(3)
@@ -323,6 +341,7 @@ def test_codegen_command_writes_everything(tmp_path):
 @pytest.mark.parametrize("args, expected", [
     (["--robot", "/nonexistent.urdf"], "cannot read"),
     (["--precision", "quad"], "invalid choice: 'quad'"),
+    (["--coriolis", "lagrange"], "invalid choice: 'lagrange'"),
     (["--config", "/nonexistent.toml"], "cannot read"),
 ])
 def test_codegen_bad_input(tmp_path, args, expected):

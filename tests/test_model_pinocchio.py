@@ -48,6 +48,9 @@ def test_kinematics_and_dynamics_match_pinocchio(robot):
         tau = pin.rnea(model, data, qp, qd, qdd).copy()
         check("rnea", robot.rnea(q, qd, qdd), tau)
         check("rnea_bilinear", robot.rnea_bilinear(q, qd, z, qdd), M @ qdd + C @ z + g)
+        # the Slotine–Li pass is another C: equal to Pinocchio's only where any valid C is,
+        # at z = q̇ (the Coriolis vector, so the inverse dynamics)
+        check("rnea_slotine_li", robot.rnea_slotine_li(q, qd, qd, qdd), tau)
         check("forward_dynamics", robot.forward_dynamics(q, qd, tau), qdd)
         check("P", robot.P(q, qd), M @ qd)
         check("H", robot.H(q, qd), -C.T @ qd + g)
@@ -57,7 +60,7 @@ def test_kinematics_and_dynamics_match_pinocchio(robot):
               pin.computePotentialEnergy(model, data, qp))
     bad = {k: v for k, v in worst.items() if not v < TOL}
     assert not bad, f"{robot.name}: relative errors above {TOL}: {bad}"
-    assert len(worst) == 14
+    assert len(worst) == 15
 
 
 def test_payload_matches_pinocchio(robot):

@@ -6,8 +6,10 @@ computeGeneralizedGravity and the mat-vecs M ż + C z + g, P = M q̇, H = −C�
 our chain (written from our loader's numbers, so both models are the same); our side runs the
 whole `tvude_step` (input guards, UDE, gain, torque law, saturation). Both in one C++ program,
 alternating, so they share the machine's state. Pinocchio is built -O3 -DNDEBUG against the
-`pin` wheel's headers; the core -O2 -ffp-contract=off as shipped. The Cortex-M7 instruction
-count (QEMU, exact) is added when the cross toolchain is installed.
+`pin` wheel's headers; the core -O2 -ffp-contract=off as shipped. The shipped core (Slotine–Li
+C in the torque law) gives the ratio; the core built with the Christoffel C — Pinocchio's C —
+is measured beside it. The Cortex-M7 instruction count (QEMU, exact) is added when the cross
+toolchain is installed.
 
     python tools/bench_step.py [--robot URDF] [--reps 15] [--json FILE]
 """
@@ -40,28 +42,37 @@ def chain_text(robot) -> str:
 
 
 # what pinocchio's CMake config adds for its joint variant
+SHIPPED = "slotine-li"  # the core's default factorisation of C (`tvude codegen --coriolis`)
 PIN_DEFINES = ["-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS", "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
                "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30"]
 
 
-def build(core: Path, work: Path, native: bool = False) -> Path:
+def build(cores: dict[str, Path], work: Path, native: bool = False) -> dict[str, Path]:
+    """One benchmark program per core (the C++ side compiled once: the cores share their API
+    and layout, only the generated steps differ)."""
     site = Path(sysconfig.get_paths()["purelib"])
     prefix = site / "cmeel.prefix"
     eigen = site / "casadi/include/eigen3"
-    objs = []
-    for src in ("tvude_gen.c", "tvude.c"):
-        obj = work / (src + ".o")
-        flags = ["-O3", "-march=native"] if native else ["-O2"]
-        subprocess.run(["gcc", "-std=c99", *flags, "-ffp-contract=off", "-c", str(core / src),
-                        "-o", str(obj)], check=True)
-        objs.append(str(obj))
-    exe = work / "step_bench"
+    first = next(iter(cores.values()))
+    bench_obj = work / "step_bench.o"
     subprocess.run(["g++", "-std=c++17", "-O3", "-DNDEBUG", *PIN_DEFINES,
                     *(["-march=native", "-w"] if native else []), f"-I{prefix / 'include'}",
-                    f"-I{eigen}", f"-I{core}", str(HERE / "bench/step_bench.cpp"), *objs,
-                    "-o", str(exe), f"-L{prefix / 'lib'}", "-lpinocchio_default",
-                    f"-Wl,-rpath,{prefix / 'lib'}"], check=True)
-    return exe
+                    f"-I{eigen}", f"-I{first}", "-c", str(HERE / "bench/step_bench.cpp"),
+                    "-o", str(bench_obj)], check=True)
+    exes = {}
+    for name, core in cores.items():
+        objs = []
+        for src in ("tvude_gen.c", "tvude.c"):
+            obj = work / f"{name}_{src}.o"
+            flags = ["-O3", "-march=native"] if native else ["-O2"]
+            subprocess.run(["gcc", "-std=c99", *flags, "-ffp-contract=off", "-c",
+                            str(core / src), "-o", str(obj)], check=True)
+            objs.append(str(obj))
+        exes[name] = work / f"step_bench_{name}"
+        subprocess.run(["g++", str(bench_obj), *objs, "-o", str(exes[name]),
+                        f"-L{prefix / 'lib'}", "-lpinocchio_default",
+                        f"-Wl,-rpath,{prefix / 'lib'}"], check=True)
+    return exes
 
 
 def main(argv=None) -> int:
@@ -76,42 +87,52 @@ def main(argv=None) -> int:
     from tvude.codegen.core import generate_core
     from tvude.codegen.model import load_robot
     from tvude.codegen.params import controller_params
+    from tvude.codegen.torque_law import CORIOLIS
 
     robot = load_robot(args.robot)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        core = work / "core"
-        manifest = generate_core(robot, controller_params(robot), core, footprint=False)
+        cores = {c: work / f"core_{c}" for c in CORIOLIS}
+        manifests = {c: generate_core(robot, controller_params(robot), d, footprint=False,
+                                      coriolis=c) for c, d in cores.items()}
         (work / "chain.txt").write_text(chain_text(robot))
         print("building (Pinocchio's templates take a while) ...", file=sys.stderr)
-        exe = build(core, work, args.native)
-        out = subprocess.run([str(exe), str(work / "chain.txt"), str(args.reps)],
-                             capture_output=True, text=True, check=True).stdout
-        rows = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+        exes = build(cores, work, args.native)
+        runs = {}
+        for c, exe in exes.items():
+            out = subprocess.run([str(exe), str(work / "chain.txt"), str(args.reps)],
+                                 capture_output=True, text=True, check=True).stdout
+            rows = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
+            runs[c] = statistics.median(rows[:, 0]), statistics.median(rows[:, 1])
         m7 = None
         from m7 import harness
 
         if harness.available() is None:
             from m7_count import measure
 
-            m7 = measure(core, work / "m7")
-    ours, peer = statistics.median(rows[:, 0]), statistics.median(rows[:, 1])
+            m7 = measure(cores[SHIPPED], work / "m7")
+    ours, peer = runs[SHIPPED]
     print(f"{robot.name}, {robot.n} joints; median of {args.reps} runs of 20 000 steps")
-    print(f"{'':<44}{'ns/step':>10}")
+    print(f"{'':<52}{'ns/step':>10}{'ratio':>8}")
     flags = "-O3 -march=native" if args.native else "-O2"
-    print(f"{'tvude core: full TvUDE step (C, ' + flags + ')':<44}{ours:>10.1f}")
-    print(f"{'Pinocchio: crba + Coriolis + g + mat-vecs':<44}{peer:>10.1f}")
+    for c, (t, p) in runs.items():
+        label = f"tvude core, {c} C ({flags})" + (", shipped" if c == SHIPPED else "")
+        print(f"{label:<52}{t:>10.1f}{t / p:>8.3f}")
+    print(f"{'Pinocchio: crba + Coriolis + g + mat-vecs':<52}{peer:>10.1f}")
     print(f"ratio {ours / peer:.3f}   (target ≤ 0.1)")
     result = {"ratio": ours / peer, "peer": "pinocchio C++ (crba, computeCoriolisMatrix, "
               "computeGeneralizedGravity, mat-vecs)", "native": args.native,
-              "ours_ns_median": ours,
-              "peer_ns_median": peer, "ops": manifest["operations"]}
+              "coriolis": SHIPPED, "ours_ns_median": ours, "peer_ns_median": peer,
+              "ops": manifests[SHIPPED]["operations"],
+              "by_coriolis": {c: {"ours_ns_median": t, "peer_ns_median": p, "ratio": t / p,
+                                  "ops": manifests[c]["operations"]["tvude_step"]}
+                              for c, (t, p) in runs.items()}}
     if m7:
         counts = m7["instructions_per_step"]
         print(f"Cortex-M7 instructions per step: {counts} (target ≤ 5000); "
-              f"core .text {m7['sections']['text']} B; RAM {manifest['ram_bytes']} B")
+              f"core .text {m7['sections']['text']} B; RAM {manifests[SHIPPED]['ram_bytes']} B")
         result.update(m7_instructions=counts["tvude"], m7_by_controller=counts,
-                      m7_sections=m7["sections"], ram_bytes=manifest["ram_bytes"])
+                      m7_sections=m7["sections"], ram_bytes=manifests[SHIPPED]["ram_bytes"])
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

@@ -123,15 +123,22 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
     uint32_t saturated = 0;
     int32_t i;
     c->steps++;
-    acc = nonfinite_sum(q, TVUDE_N, 0);
-    if (acc == 0) {
-        memcpy(c->q_good, q, sizeof c->q_good);
-        c->have_good = 1;
+    /* one pass over the five inputs: five independent sums, a fixed trip count */
+    {
+        tvude_real aq = 0, aqd = 0, ar = 0, ard = 0, ardd = 0;
+        for (i = 0; i < TVUDE_N; ++i) {
+            aq += q[i] - q[i];
+            aqd += qd[i] - qd[i];
+            ar += q_des[i] - q_des[i];
+            ard += qd_des[i] - qd_des[i];
+            ardd += qdd_des[i] - qdd_des[i];
+        }
+        if (aq == 0) {
+            memcpy(c->q_good, q, sizeof c->q_good);
+            c->have_good = 1;
+        }
+        acc = aq + ((aqd + ar) + (ard + ardd));
     }
-    acc = nonfinite_sum(qd, TVUDE_N, acc);
-    acc = nonfinite_sum(q_des, TVUDE_N, acc);
-    acc = nonfinite_sum(qd_des, TVUDE_N, acc);
-    acc = nonfinite_sum(qdd_des, TVUDE_N, acc);
     if (acc != 0 || !c->have_good) c->status |= TVUDE_BAD_INPUT;
     if (c->status & (TVUDE_SAFE | TVUDE_BAD_INPUT)) {
         safe_output(c, q, qd, tau);

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import shutil
 import struct
@@ -287,6 +288,50 @@ def test_micropython_step_equals_casadi(core_dir, default_arm, params, tmp_path)
         for got, want in zip(line.split(), ref, strict=True):
             worst = max(worst, _rel(_unhex(got), want))
     assert worst < 1e-12
+
+
+ALIAS_DRIVER = """
+import sys
+sys.path.insert(0, {path!r})
+import tvude_controller as tc
+a, b = tc.Controller(), tc.Controller()
+q = [0.1, 0.5, -0.3, 0.4, 0.2, -0.6]
+qd = [0.3, -0.2, 0.5, 0.1, -0.4, 0.2]
+q_des = [v - 0.01 for v in q]
+qd_des = [0.05] * 6
+qdd_des = [1.0, -2.0, 0.5, 3.0, -1.0, 2.0]
+for _ in range(20):
+    tau = [0.0] * 6
+    a.step(q, qd, q_des, qd_des, qdd_des, tau)
+    buf = list(qdd_des)
+    b.step(q, qd, q_des, qd_des, buf, buf)
+    print(max(abs(x - y) for x, y in zip(tau, buf)), max(abs(x) for x in tau))
+"""
+
+
+def test_tau_may_alias_an_input(core_dir, tmp_path):
+    """The torque is written last (C API and portable controller): a caller may hand the same
+    array as an input and as tau, as MicroPython code reusing buffers does."""
+    lib = CoreLibrary.build(core_dir)
+    ctxs = [(ctypes.c_uint8 * lib.ctx_size)() for _ in range(2)]
+    for ctx in ctxs:
+        lib.dll.tvude_init(ctx)
+    rng = np.random.default_rng(4)
+    q, qd = rng.uniform(-1, 1, (2, 6))
+    q_des, qd_des, qdd_des = q - 0.01, np.full(6, 0.05), rng.uniform(-3, 3, 6)
+    ptr = [a.ctypes.data for a in (q, qd, q_des, qd_des)]
+    for k in range(20):
+        tau = np.zeros(6)
+        lib.dll.tvude_step(ctxs[0], *ptr, qdd_des.ctypes.data, tau.ctypes.data)
+        buf = qdd_des.copy()  # tau = qdd_des
+        lib.dll.tvude_step(ctxs[1], *ptr, buf.ctypes.data, buf.ctypes.data)
+        assert np.abs(tau).max() > 0.1 and np.array_equal(tau, buf), k
+    mp = str(Path(sys.executable).with_name("micropython"))
+    script = tmp_path / "alias.py"
+    script.write_text(ALIAS_DRIVER.format(path=str(core_dir / "micropython")))
+    out = subprocess.run([mp, str(script)], capture_output=True, text=True, check=True)
+    rows = [tuple(map(float, line.split())) for line in out.stdout.splitlines()]
+    assert len(rows) == 20 and all(d == 0.0 and big > 0.1 for d, big in rows)
 
 
 def test_micropython_controller_guard_and_mpy_cross(core_dir, tmp_path):

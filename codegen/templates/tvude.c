@@ -163,14 +163,16 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
             step = first ? tvude_gen_tvude_step_first : tvude_gen_tvude_step;
             break;
         }
-        step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, tau, x_next, c->diag);
+        /* into the context first: tau may be the caller's input array as well */
+        step(q, qd, q_des, qd_des, qdd_des, x, p, c->derived, c->scratch, x_next, c->diag);
     }
     /* the torque is checked; a non-finite state would show in the next step's torque */
-    if (!all_finite(tau, TVUDE_N)) {
+    if (!all_finite(c->scratch, TVUDE_N)) {
         c->status |= TVUDE_BAD_OUTPUT;
         safe_output(c, q, qd, tau);
         return c->status;
     }
+    memcpy(tau, c->scratch, TVUDE_N * sizeof *tau);
     c->cur = 1 - c->cur;
     for (i = 0; i < TVUDE_N; ++i) {
         if (c->diag[TVUDE_DIAG_SAT + i] != 0) saturated = TVUDE_SATURATED;

@@ -44,7 +44,7 @@ typedef struct {
     tvude_real x[2][TVUDE_NX];         /* controller state, double-buffered */
     tvude_real diag[TVUDE_NDIAG];      /* e, S, d_hat, kappa, sat of the last step */
     tvude_real q_good[TVUDE_N];        /* last finite measured position */
-    tvude_real scratch[2 * TVUDE_N];   /* safe state: the (q, qd) it uses */
+    tvude_real scratch[2 * TVUDE_N];   /* the step's torque; the safe state's (q, qd) */
     uint32_t status;                   /* latched flags */
     uint32_t steps;
     int32_t mode;
@@ -69,7 +69,8 @@ int32_t tvude_set_params(tvude_ctx *c, const tvude_params *p);
 int32_t tvude_set_mode(tvude_ctx *c, int32_t mode);
 
 /* One control period: measurement and setpoint in, applied torque out (N·m, joint side).
- * Returns the status word: this step's TVUDE_SATURATED and the latched flags. */
+ * tau may be the same array as any input (it is written last). Returns the status word:
+ * this step's TVUDE_SATURATED and the latched flags. */
 uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
                     const tvude_real *q_des, const tvude_real *qd_des,
                     const tvude_real *qdd_des, tvude_real *tau);

@@ -80,6 +80,7 @@ class Controller:
         self._qs = [0.0] * n
         self._qds = [0.0] * n
         self._g = [0.0] * n
+        self._tau = [0.0] * n
         self.reset()
 
     def reset(self):
@@ -153,12 +154,15 @@ class Controller:
             self._safe(q, qd, tau)
             return self.status
         steps = _FIRST if self.x[gen.X_STARTED] == 0.0 else _STEPS
+        out = self._tau  # first into our own list: tau may be one of the inputs as well
         steps[self.mode](q, qd, q_des, qd_des, qdd_des, self.x, self.params, self.derived,
-                         tau, self.x_next, self.diag)
-        if not (_all_finite(tau) and _all_finite(self.x_next)):
+                         out, self.x_next, self.diag)
+        if not (_all_finite(out) and _all_finite(self.x_next)):
             self.status |= BAD_OUTPUT
             self._safe(q, qd, tau)
             return self.status
+        for i in range(n):
+            tau[i] = out[i]
         self.x, self.x_next = self.x_next, self.x
         sat = 0
         for i in range(4 * n, 5 * n):

@@ -35,46 +35,9 @@ def rnea_bilinear(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | Non
                   armature=None, gravity=GRAVITY) -> ca.SX:
     """M(q) ż + C(q, q̇) z + g(q); `bodies`, `armature` override the chain's (the plant's
     perturbed or symbolic ones); `gravity=None` leaves g out."""
-    bodies = chain.bodies if bodies is None else bodies
-    armature = chain.armature if armature is None else armature
     # The ½ of the polarised terms is folded into W: W is built from z/2 (it appears nowhere
     # else), which saves the halving of every bias term (≈ 70 operations on six joints).
-    z = 0.5 * z
-    zero = ca.SX.zeros(3, 1)
-    wV, vV, wW, vW = zero, zero, zero, zero
-    aw = zero
-    av = ca.SX(-gravity) if gravity is not None else zero
-    Ts = joint_transforms(chain, q)
-    fwd = []
-    for i, (T, a) in enumerate(zip(Ts, chain.axes, strict=True)):
-        A = ca.DM(a)
-        wV, vV = T.twist_to_child(wV, vV)
-        wW, vW = T.twist_to_child(wW, vW)
-        aw, av = T.twist_to_child(aw, av)
-        # ½(ad_V A z + ad_W A q̇) = (ω_V z' + ω_W' q̇) × a, … with z' = z/2, W' = W/2
-        bw = cross(wV * z[i] + wW * qd[i], A)
-        bv = cross(vV * z[i] + vW * qd[i], A)
-        wV = wV + A * qd[i]
-        wW = wW + A * z[i]
-        aw = aw + A * zd[i] + bw
-        av = av + bv
-        fwd.append((wV, vV, wW, vW, aw, av))
-    tau = [None] * chain.n
-    m_child, f_child = zero, zero
-    for i in reversed(range(chain.n)):
-        wV, vV, wW, vW, aw, av = fwd[i]
-        G = bodies[i]
-        m, f = G.momentum(aw, av)
-        hVm, hVf = G.momentum(wV, vV)
-        hWm, hWf = G.momentum(wW, vW)
-        c1m, c1f = ad_star(wV, vV, hWm, hWf)
-        c2m, c2f = ad_star(wW, vW, hVm, hVf)
-        m = m + (c1m + c2m) + m_child
-        f = f + (c1f + c2f) + f_child
-        tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
-        if i > 0:
-            m_child, f_child = Ts[i].wrench_to_parent(m, f)
-    return ca.vertcat(*tau)
+    return _two_twist_pass(chain, q, qd, 0.5 * z, zd, bodies, armature, gravity, True)
 
 
 def rnea_slotine_li(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | None = None,
@@ -88,6 +51,13 @@ def rnea_slotine_li(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | N
     so C_SL + C_SLᵀ = Ṁ and C_SL q̇ is the Coriolis vector: the two properties the torque law
     of eq. (17) and its proof (eq. 18, Theorem 1) use. It is not the Christoffel C
     (`rnea_bilinear`: C z = C(q, z) q̇ as well), which is ≈ 200 operations dearer on six joints."""
+    return _two_twist_pass(chain, q, qd, z, zd, bodies, armature, gravity, False)
+
+
+def _two_twist_pass(chain: Chain, q, qd, z, zd, bodies, armature, gravity,
+                    polarised: bool) -> ca.SX:
+    """The RNEA with two twists, V from q̇ and W from z: polarised (the Christoffel C, W given
+    from z/2) or Slotine–Li."""
     bodies = chain.bodies if bodies is None else bodies
     armature = chain.armature if armature is None else armature
     zero = ca.SX.zeros(3, 1)
@@ -100,7 +70,11 @@ def rnea_slotine_li(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | N
         wV, vV = T.twist_to_child(wV, vV)
         wW, vW = T.twist_to_child(wW, vW)
         aw, av = T.twist_to_child(aw, av)
-        bw, bv = cross(wV * z[i], A), cross(vV * z[i], A)  # ad_V A z (A q̇_i × A z_i = 0)
+        if polarised:  # ½(ad_V A z + ad_W A q̇) = (ω_V z' + ω_W' q̇) × a, … (z' = z/2, W' = W/2)
+            bw = cross(wV * z[i] + wW * qd[i], A)
+            bv = cross(vV * z[i] + vW * qd[i], A)
+        else:  # ad_V A z (A q̇_i × A z_i = 0)
+            bw, bv = cross(wV * z[i], A), cross(vV * z[i], A)
         wV = wV + A * qd[i]
         wW = wW + A * z[i]
         aw, av = aw + A * zd[i] + bw, av + bv
@@ -112,6 +86,9 @@ def rnea_slotine_li(chain: Chain, q, qd, z, zd, *, bodies: Sequence[Inertia] | N
         G = bodies[i]
         m, f = G.momentum(aw, av)
         cm, cf = ad_star(wV, vV, *G.momentum(wW, vW))
+        if polarised:
+            c2m, c2f = ad_star(wW, vW, *G.momentum(wV, vV))
+            cm, cf = cm + c2m, cf + c2f
         m, f = m + cm + m_child, f + cf + f_child
         tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * zd[i]
         if i > 0:

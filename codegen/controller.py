@@ -8,7 +8,7 @@ Every step has the same signature, so that one C core runs any of them:
   q_des, qd_des, qdd_des      setpoint                                       n each
   x                           controller state (`STATE`)                     7n + 1
   p                           run-time parameters (`params.PARAMS`)
-  d                           derived parameters, `derive(p)` (`DERIVED`)    3n
+  d                           derived parameters, `derive(p)` (`DERIVED`)    6n
   tau                         applied torque, saturated at ±τ_max             n
   diag = (e, S, d̂, κ, sat)   diagnostics                                    5n
 
@@ -36,6 +36,9 @@ STATE = ("P_f", "H_f", "tau_f", "P_prev", "H_prev", "tau_prev", "kappa")  # n ea
 # computed once per parameter change: the filter coefficients, and 1/k, 1 − a, λT so that the
 # loop multiplies instead of dividing and does not recompute products of parameters
 DERIVED = ("a", "b0", "b1", "inv_k", "one_minus_a", "lam_T")
+# the run-time parameter a non-finite derived value is blamed on (tvude_set_params' answer)
+DERIVED_FROM = {"a": "k", "b0": "k", "b1": "k", "inv_k": "k", "one_minus_a": "k",
+                "lam_T": "lam"}
 DIAG = ("e", "S", "d_hat", "kappa", "sat")
 CONTROLLERS = ("tvude", "ude", "pd")
 SETPOINT_INPUTS = ("q", "qd", "q_des", "qd_des", "qdd_des")
@@ -121,7 +124,8 @@ def build_step(robot: Robot, controller: str, first: bool | None = None,
 
 
 def build_derive(robot: Robot) -> ca.Function:
-    """Derived parameters (UDE filter coefficients), computed when the parameters change."""
+    """Derived parameters (`DERIVED`: the UDE filter coefficients, 1/k, 1 − a, λT), computed
+    when the parameters change."""
     n = robot.n
     p = ca.SX.sym("p", prm.size(n))
     T, k, lam = (Layout(n).param(p, name) for name in ("T", "k", "lam"))

@@ -33,6 +33,7 @@ from .chain import Chain
 from .controller import (
     CONTROLLERS,
     DERIVED,
+    DERIVED_FROM,
     DIAG,
     STATE,
     build_derive,
@@ -76,6 +77,7 @@ def model_hash(chain: Chain) -> str:
 @dataclass(frozen=True)
 class Core:
     programs: dict[str, Program]  # step functions, derive, gravity
+    coriolis: str  # the torque law's factorisation of C (`torque_law.CORIOLIS`)
 
     @staticmethod
     def build(robot: Robot, coriolis: str = "slotine-li") -> Core:
@@ -88,7 +90,17 @@ class Core:
                 fns[f"{c}_step_first"] = build_step(robot, c, first=True, coriolis=coriolis)
         fns["derive"] = build_derive(robot)
         fns["gravity"] = build_gravity(robot)
-        return Core({name: program(f) for name, f in fns.items()})
+        return Core({name: program(f) for name, f in fns.items()}, coriolis)
+
+
+def derived_from(n: int) -> list[int]:
+    """For each derived value, the flat index of the parameter it is blamed on."""
+    layout = prm.layout(n)
+    out = []
+    for name in DERIVED:
+        sl = layout[DERIVED_FROM[name]]
+        out += [sl.start + min(i, sl.stop - sl.start - 1) for i in range(n)]
+    return out
 
 
 def _header_comment(robot: Robot, digest: str, what: str) -> str:
@@ -111,8 +123,9 @@ def render_header(robot: Robot, core: Core, params: prm.ControllerParams, single
                   digest: str) -> str:
     n = robot.n
     real = "float" if single else "double"
-    out = [f"/* {_header_comment(robot, digest, 'Sizes, parameters and generated steps.')} */",
-           "#ifndef TVUDE_GEN_H", "#define TVUDE_GEN_H", "",
+    what = f"Sizes, parameters and generated steps (torque law on the {core.coriolis} C)."
+    out = [f"/* {_header_comment(robot, digest, what)} */",
+           "#ifndef TVUDE_GEN_H", "#define TVUDE_GEN_H", "", "#include <stdint.h>", "",
            f"typedef {real} tvude_real;",
            f"#define TVUDE_SINGLE_PRECISION {1 if single else 0}",
            f"#define TVUDE_N {n}",
@@ -136,6 +149,8 @@ def render_header(robot: Robot, core: Core, params: prm.ControllerParams, single
     out += _param_struct(n)
     out += ["", "extern const tvude_params tvude_default_params;",
             "extern const signed char tvude_param_check[TVUDE_NP];",
+            "/* the parameter (flat index) each derived value comes from, for error reports */",
+            "extern const int16_t tvude_derived_from[TVUDE_ND];",
             "extern const char *const tvude_joint_names[TVUDE_N];", ""]
     for name, prog in core.programs.items():
         proto, _ = emit_c_function(prog, PREFIX, single)
@@ -245,7 +260,8 @@ def c_preamble(programs: list[Program], single: bool) -> list[str]:
 def render_source(robot: Robot, core: Core, params: prm.ControllerParams, single: bool,
                   digest: str) -> str:
     n = robot.n
-    out = [f"/* {_header_comment(robot, digest, 'The generated steps.')} */",
+    what = f"The generated steps (torque law on the {core.coriolis} C)."
+    out = [f"/* {_header_comment(robot, digest, what)} */",
            '#include "tvude_gen.h"', ""]
     out += c_preamble(list(core.programs.values()), single)
     values = []
@@ -260,6 +276,8 @@ def render_source(robot: Robot, core: Core, params: prm.ControllerParams, single
     for p in prm.PARAMS:
         checks += [str(CHECK_CODES[p.check])] * (n if p.per_joint else 1)
     out.append(f"const signed char tvude_param_check[TVUDE_NP] = {{{', '.join(checks)}}};")
+    out.append(f"const int16_t tvude_derived_from[TVUDE_ND] = "
+               f"{{{', '.join(map(str, derived_from(n)))}}};")
     names = ", ".join(json.dumps(j) for j in robot.joint_names)
     out += [f"const char *const tvude_joint_names[TVUDE_N] = {{{names}}};", ""]
     for prog in core.programs.values():
@@ -270,7 +288,8 @@ def render_source(robot: Robot, core: Core, params: prm.ControllerParams, single
 
 def render_python(robot: Robot, core: Core, params: prm.ControllerParams, digest: str) -> str:
     n = robot.n
-    out = [f'"""{_header_comment(robot, digest, "The steps as portable (Micro)Python.")}', "",
+    what = f"The steps as portable (Micro)Python (torque law on the {core.coriolis} C)."
+    out = [f'"""{_header_comment(robot, digest, what)}', "",
            "Runs under MicroPython (mpy-cross compiles it) and CPython; floats are doubles.",
            '"""', "",
            "from math import sin, cos, tan, sqrt, exp, log, tanh, atan, atan2",
@@ -278,8 +297,9 @@ def render_python(robot: Robot, core: Core, params: prm.ControllerParams, digest
            "except ImportError:  # MicroPython builds without it",
            "    def expm1(x):",
            "        return exp(x) - 1.0 if abs(x) > 1e-5 else x + 0.5 * x * x", "", "",
-           "def _fmin(a, b):", "    return a if a <= b else b", "", "",
-           "def _fmax(a, b):", "    return a if a >= b else b", "", "",
+           "# as the C core's tvude_min/tvude_max, NaN included (emit.C_MIN_MAX)",
+           "def _fmin(a, b):", "    return b if b < a else a", "", "",
+           "def _fmax(a, b):", "    return b if b > a else a", "", "",
            "def _copysign(a, b):", "    return abs(a) if b >= 0.0 else -abs(a)", "", "",
            f"N = {n}", f"NX = {state_size(n)}", f"NP = {prm.size(n)}",
            f"ND = {len(DERIVED) * n}", f"NDIAG = {len(DIAG) * n}",
@@ -288,7 +308,8 @@ def render_python(robot: Robot, core: Core, params: prm.ControllerParams, digest
            "PARAMS = (" + ", ".join(
                f"({p.name!r}, {n if p.per_joint else 1}, {CHECK_CODES[p.check]})"
                for p in prm.PARAMS) + ",)",
-           f"DEFAULT_PARAMS = {[float(v) for v in params.vector]!r}", ""]
+           f"DEFAULT_PARAMS = {[float(v) for v in params.vector]!r}",
+           f"DERIVED_FROM = {tuple(derived_from(n))!r}", ""]
     for prog in core.programs.values():
         out += ["", emit_python_function(prog), ""]
     return "\n".join(out) + "\n"

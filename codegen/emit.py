@@ -62,7 +62,10 @@ _FREE = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER}
 # what emitted C needs besides FN, ZERO, ONE and the trigonometry: min and max inline, not the
 # C library's fmin/fmax, because a call in straight-line code makes the compiler spill every
 # live floating-point register around it (≈ 9 % of the control step). On finite operands
-# they agree with fmin/fmax; a NaN operand may pass through, for the callers' output checks.
+# they agree with fmin/fmax. With a NaN they return the first operand (NaN or not), where
+# fmin/fmax would drop the NaN: the generated steps clamp the computed value as the first
+# operand (CasADi keeps the operand order), so a NaN command reaches the callers' output
+# checks instead of turning into a limit. The Python emitter's _fmin/_fmax do the same.
 C_MIN_MAX = [
     "static inline tvude_real tvude_min(tvude_real a, tvude_real b) { return b < a ? b : a; }",
     "static inline tvude_real tvude_max(tvude_real a, tvude_real b) { return b > a ? b : a; }",

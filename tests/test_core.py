@@ -224,6 +224,30 @@ def test_bad_params_are_refused(core_dir, params, name, index, value):
     assert ctl.set_params(params.vector) == 0
 
 
+@pytest.mark.parametrize("name, index, value, blamed", [
+    ("lam", 3, 1e308, "lam"),  # λT overflows: λ is to blame, not k
+    ("k", 1, 1e-320, "k"),     # T/k overflows
+])
+def test_derived_overflow_is_blamed_on_its_parameter(core_dir, params, name, index, value,
+                                                     blamed):
+    from tvude.codegen.params import layout
+
+    bad = params.vector.copy()
+    bad[layout(6)["T"].start] = 10.0
+    bad[layout(6)[name].start + index] = value
+    want = -(1 + layout(6)[blamed].start + index)
+    assert CoreLibrary.build(core_dir).controller().set_params(bad) == want
+    script = f"""
+import sys
+sys.path.insert(0, {str(core_dir / 'micropython')!r})
+import tvude_controller as tc
+print(tc.Controller().set_params({[float(v) for v in bad]!r}))
+"""
+    mp = str(Path(sys.executable).with_name("micropython"))
+    out = subprocess.run([mp, "-c", script], capture_output=True, text=True, check=True)
+    assert int(out.stdout) == want
+
+
 def test_saturation_is_applied_and_flagged(core_dir, params):
     ctl = CoreLibrary.build(core_dir).controller()
     q = np.full(6, 0.2)
@@ -311,27 +335,65 @@ for _ in range(20):
 
 def test_tau_may_alias_an_input(core_dir, tmp_path):
     """The torque is written last (C API and portable controller): a caller may hand the same
-    array as an input and as tau, as MicroPython code reusing buffers does."""
+    array as an input and as tau, as MicroPython code reusing buffers does — any input, any
+    mode, and on the safe path."""
     lib = CoreLibrary.build(core_dir)
-    ctxs = [(ctypes.c_uint8 * lib.ctx_size)() for _ in range(2)]
-    for ctx in ctxs:
-        lib.dll.tvude_init(ctx)
     rng = np.random.default_rng(4)
     q, qd = rng.uniform(-1, 1, (2, 6))
-    q_des, qd_des, qdd_des = q - 0.01, np.full(6, 0.05), rng.uniform(-3, 3, 6)
-    ptr = [a.ctypes.data for a in (q, qd, q_des, qd_des)]
-    for k in range(20):
-        tau = np.zeros(6)
-        lib.dll.tvude_step(ctxs[0], *ptr, qdd_des.ctypes.data, tau.ctypes.data)
-        buf = qdd_des.copy()  # tau = qdd_des
-        lib.dll.tvude_step(ctxs[1], *ptr, buf.ctypes.data, buf.ctypes.data)
-        assert np.abs(tau).max() > 0.1 and np.array_equal(tau, buf), k
+    inputs = [q, qd, q - 0.01, np.full(6, 0.05), rng.uniform(-3, 3, 6)]
+    for mode in (0, 1, 2):
+        for k in range(5):
+            for safe in (False, True):
+                ctxs = [(ctypes.c_uint8 * lib.ctx_size)() for _ in range(2)]
+                for ctx in ctxs:
+                    lib.dll.tvude_init(ctx)
+                    lib.dll.tvude_set_mode(ctx, mode)
+                for step in range(4):
+                    ins = [v.copy() for v in inputs]
+                    if safe and step == 3:
+                        ins[3][2] = np.nan  # a NaN setpoint: the safe state
+                    tau = np.zeros(6)
+                    lib.dll.tvude_step(ctxs[0], *(v.ctypes.data for v in ins), tau.ctypes.data)
+                    buf = [v.copy() for v in ins]
+                    s1 = lib.dll.tvude_step(ctxs[1], *(v.ctypes.data for v in buf),
+                                            buf[k].ctypes.data)
+                    assert np.abs(tau).max() > 0.1 and np.array_equal(tau, buf[k]), \
+                        (mode, k, safe, step)
+                    assert bool(s1 & 0x02) == (safe and step == 3)  # TVUDE_SAFE
     mp = str(Path(sys.executable).with_name("micropython"))
     script = tmp_path / "alias.py"
     script.write_text(ALIAS_DRIVER.format(path=str(core_dir / "micropython")))
     out = subprocess.run([mp, str(script)], capture_output=True, text=True, check=True)
     rows = [tuple(map(float, line.split())) for line in out.stdout.splitlines()]
     assert len(rows) == 20 and all(d == 0.0 and big > 0.1 for d, big in rows)
+
+
+def test_nan_inside_the_step_is_not_clamped_away(core_dir, default_arm, params):
+    """An overflow inside the step (q̇ ~ 1e160) gives NaN commands: min/max pass the computed
+    value's NaN on, so C and the portable step agree, NaN for NaN, and tvude_step goes to
+    its safe state instead of applying ±τ_max."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tvude_gen_nan",
+                                                  core_dir / "micropython" / "tvude_gen.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    raw = CoreLibrary.build(core_dir).raw("tvude_step")
+    n = default_arm.n
+    case = list(next(random_cases(default_arm, params, 1, seed=13)))
+    case[1] = np.full(n, 1e160)
+    case[5][-1] = 1.0
+    tau, xn, dg = np.zeros(n), np.zeros(case[5].size), np.zeros(5 * n)
+    raw(*case, tau, xn, dg)
+    tau_py, xn_py, dg_py = [0.0] * n, [0.0] * case[5].size, [0.0] * (5 * n)
+    gen.tvude_step(*[[float(x) for x in v] for v in case], tau_py, xn_py, dg_py)
+    assert np.isnan(tau).any()
+    np.testing.assert_array_equal(np.isnan(tau), np.isnan(tau_py))
+    ctl = CoreLibrary.build(core_dir).controller()
+    first = ctl.step(case[0], case[1], case[2], case[3], case[4])  # ±inf commands: clamped
+    assert first == 0x01 and np.isfinite(ctl.tau).all()  # SATURATED only
+    status = ctl.step()  # the steady step: inf − inf in the estimator, NaN commands
+    assert status & 0x02 and status & 0x08 and np.isfinite(ctl.tau).all()  # SAFE, BAD_OUTPUT
 
 
 def test_micropython_controller_guard_and_mpy_cross(core_dir, tmp_path):

@@ -46,35 +46,38 @@ def test_Mdot_minus_2C_is_skew(default_arm, derived, s):
     assert np.abs(N + N.T).max() < 1e-12 * max(scale, 1.0)
 
 
-@pytest.fixture(scope="module")
-def slotine_li_C(default_arm):
-    """The Slotine–Li C as a matrix: the Jacobian in z of the core's pass at ż = 0, no g."""
+def slotine_li_C(r):
+    """The Slotine–Li C as a matrix (the Jacobian in z of the core's pass at ż = 0, no g) and
+    Ṁ, from CasADi's AD of the generated M."""
     from tvude.codegen.rnea import rnea_slotine_li
 
-    r = default_arm
     q, qd, z = (ca.SX.sym(s, r.n) for s in ("q", "qd", "z"))
     Cz = rnea_slotine_li(r.chain, q, qd, z, ca.SX.zeros(r.n), gravity=None)
-    return ca.Function("C_SL", [q, qd], [ca.jacobian(Cz, z)])
+    Mdot = ca.reshape(ca.jtimes(ca.vec(r.M(q)), q, qd), r.n, r.n)
+    return ca.Function("C_SL", [q, qd], [ca.jacobian(Cz, z), Mdot])
 
 
-@settings(max_examples=60, deadline=None)
-@given(states(6))
-def test_slotine_li_C_has_what_the_proof_needs(default_arm, derived, slotine_li_C, s):
+@pytest.mark.parametrize("fixture", ["default_arm", "ur5", "panda"])
+def test_slotine_li_C_has_what_the_proof_needs(request, fixture):
     """The torque law's C (eq. 17, 18): Ṁ = C + Cᵀ, and C q̇ is the Coriolis vector (the
-    Christoffel C's)."""
-    Mdot_f, _ = derived
-    q, qd = s
-    C_sl, Mdot, C = arr(slotine_li_C(q, qd)), arr(Mdot_f(q, qd)), arr(default_arm.C(q, qd))
-    scale = max(1.0, np.abs(Mdot).max())
-    assert np.abs(C_sl + C_sl.T - Mdot).max() < 1e-12 * scale
-    assert np.abs(C_sl @ qd - C @ qd).max() < 1e-12 * scale
+    Christoffel C's), at random states of three arms."""
+    r = request.getfixturevalue(fixture)
+    f = slotine_li_C(r)
+    rng = np.random.default_rng(9)
+    for _ in range(40):
+        q, qd = rng.uniform(-3, 3, (2, r.n))
+        C_sl, Mdot = (arr(v) for v in f(q, qd))
+        C = arr(r.C(q, qd))
+        scale = max(1.0, np.abs(Mdot).max())
+        assert np.abs(C_sl + C_sl.T - Mdot).max() < 1e-12 * scale
+        assert np.abs(C_sl @ qd - C @ qd).max() < 1e-12 * scale
 
 
-def test_slotine_li_C_is_not_the_christoffel_C(default_arm, slotine_li_C):
+def test_slotine_li_C_is_not_the_christoffel_C(default_arm):
     """So the test above is not the Christoffel C's test again: the two differ."""
     rng = np.random.default_rng(5)
     q, qd = rng.uniform(-2, 2, (2, default_arm.n))
-    C_sl, C = arr(slotine_li_C(q, qd)), arr(default_arm.C(q, qd))
+    C_sl, C = arr(slotine_li_C(default_arm)(q, qd)[0]), arr(default_arm.C(q, qd))
     assert np.abs(C_sl - C).max() > 1e-3 * np.abs(C).max()
 
 

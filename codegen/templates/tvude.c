@@ -71,14 +71,17 @@ void tvude_init(tvude_ctx *c) {
 int32_t tvude_set_params(tvude_ctx *c, const tvude_params *p) {
     const int32_t bad = first_invalid(p);
     tvude_real derived[TVUDE_ND];
+    int32_t i;
     if (bad >= 0) {
         c->status |= TVUDE_BAD_PARAMS;
         return -(1 + bad);
     }
     tvude_gen_derive((const tvude_real *)p, derived);
-    if (!all_finite(derived, TVUDE_ND)) {
+    if (!all_finite(derived, TVUDE_ND)) { /* e.g. T/k or lam*T overflowed */
+        for (i = 0; i < TVUDE_ND && isfinite(derived[i]); ++i) {
+        }
         c->status |= TVUDE_BAD_PARAMS;
-        return -(1 + TVUDE_P_K);
+        return -(1 + tvude_derived_from[i]);
     }
     if (p->T != c->params.T || memcmp(p->k, c->params.k, sizeof p->k) != 0) {
         c->x[c->cur][TVUDE_X_STARTED] = 0; /* new filter coefficients: restart the estimator */

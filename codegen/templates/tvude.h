@@ -40,7 +40,7 @@ enum tvude_mode { TVUDE_MODE_TVUDE = 0, TVUDE_MODE_UDE = 1, TVUDE_MODE_PD = 2 };
 
 typedef struct {
     tvude_params params;               /* validated */
-    tvude_real derived[TVUDE_ND];      /* filter coefficients from params */
+    tvude_real derived[TVUDE_ND];      /* from params: filter coefficients, 1/k, 1-a, lam*T */
     tvude_real x[2][TVUDE_NX];         /* controller state, double-buffered */
     tvude_real diag[TVUDE_NDIAG];      /* e, S, d_hat, kappa, sat of the last step */
     tvude_real q_good[TVUDE_N];        /* last finite measured position */

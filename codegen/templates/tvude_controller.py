@@ -102,8 +102,10 @@ class Controller:
         derived = [0.0] * gen.ND
         if bad < 0:
             gen.derive(p, derived)
-            if not _all_finite(derived):
-                bad = _index("k")[0]
+            for i in range(gen.ND):
+                if not isfinite(derived[i]):  # e.g. T/k or lam*T overflowed
+                    bad = gen.DERIVED_FROM[i]
+                    break
         if bad >= 0:
             self.status |= BAD_PARAMS
             return -(1 + bad)

@@ -98,12 +98,13 @@ def main(argv=None) -> int:
         (work / "chain.txt").write_text(chain_text(robot))
         print("building (Pinocchio's templates take a while) ...", file=sys.stderr)
         exes = build(cores, work, args.native)
-        runs = {}
+        runs, per_rep = {}, {}
         for c, exe in exes.items():
             out = subprocess.run([str(exe), str(work / "chain.txt"), str(args.reps)],
                                  capture_output=True, text=True, check=True).stdout
             rows = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
             runs[c] = statistics.median(rows[:, 0]), statistics.median(rows[:, 1])
+            per_rep[c] = rows[:, 0] / rows[:, 1]  # each rep times both sides back to back
         m7 = None
         from m7 import harness
 
@@ -119,10 +120,14 @@ def main(argv=None) -> int:
         label = f"tvude core, {c} C ({flags})" + (", shipped" if c == SHIPPED else "")
         print(f"{label:<52}{t:>10.1f}{t / p:>8.3f}")
     print(f"{'Pinocchio: crba + Coriolis + g + mat-vecs':<52}{peer:>10.1f}")
-    print(f"ratio {ours / peer:.3f}   (target ≤ 0.1)")
+    q1, q3 = np.percentile(per_rep[SHIPPED], [25, 75])
+    print(f"ratio {ours / peer:.3f}   (target ≤ 0.1); per-repetition ratios: median "
+          f"{np.median(per_rep[SHIPPED]):.3f}, quartiles {q1:.3f}–{q3:.3f}")
     result = {"ratio": ours / peer, "peer": "pinocchio C++ (crba, computeCoriolisMatrix, "
               "computeGeneralizedGravity, mat-vecs)", "native": args.native,
               "coriolis": SHIPPED, "ours_ns_median": ours, "peer_ns_median": peer,
+              "ratio_per_rep_median": float(np.median(per_rep[SHIPPED])),
+              "ratio_per_rep_quartiles": [float(q1), float(q3)],
               "ops": manifests[SHIPPED]["operations"],
               "by_coriolis": {c: {"ours_ns_median": t, "peer_ns_median": p, "ratio": t / p,
                                   "ops": manifests[c]["operations"]["tvude_step"]}

@@ -489,16 +489,18 @@ def test_codegen_bad_controller_config(tmp_path):
 PENDULUM = """<robot name="pendulum"><link name="base"/>
   <joint name="swing" type="continuous"><parent link="base"/><child link="bob"/>
     <axis xyz="0 1 0"/><limit velocity="10" effort="50"/></joint>
-  <link name="bob"><inertial><origin xyz="0 0 1"/><mass value="1.0"/>
+  <link name="bob"><inertial><origin xyz="{com}"/><mass value="1.0"/>
     <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link></robot>"""
 
 
-def test_core_trigonometry_is_accurate(tmp_path):
-    """The core's own sin/cos (no C library): within 2 ulp of the exact value, wide range.
-    Probed through g(q) = −m g0 l sin q of a point pendulum (m = l = 1)."""
+@pytest.mark.parametrize("com, fn", [("0 0 1", np.sin), ("1 0 0", np.cos)])
+def test_core_trigonometry_is_accurate(tmp_path, com, fn):
+    """The core's own sin/cos (no C library): within a few ulp of the exact value, wide range.
+    Probed through g(q) = −m g0 l sin q (bob above the pivot) or −m g0 l cos q (bob beside it)
+    of a point pendulum (m = l = 1)."""
     from tvude.codegen.model import load_robot
 
-    (tmp_path / "p.urdf").write_text(PENDULUM)
+    (tmp_path / "p.urdf").write_text(PENDULUM.format(com=com))
     robot = load_robot(tmp_path / "p.urdf")
     generate_core(robot, controller_params(robot), tmp_path / "core", footprint=False)
     gravity = CoreLibrary.build(tmp_path / "core").raw("gravity")
@@ -509,6 +511,6 @@ def test_core_trigonometry_is_accurate(tmp_path):
     for q in qs:
         g = np.zeros(1)
         gravity(np.array([q]), g)
-        ulp = np.spacing(9.81 * max(abs(np.sin(q)), 1e-300))
-        worst = max(worst, abs(g[0] - (-9.81 * np.sin(q))) / max(ulp, 1e-18))
+        ulp = np.spacing(9.81 * max(abs(fn(q)), 1e-300))
+        worst = max(worst, abs(g[0] - (-9.81 * fn(q))) / max(ulp, 1e-18))
     assert worst <= 4.0  # in ulps of the result (the product with 9.81 adds one rounding)

@@ -98,38 +98,13 @@ def _two_twist_pass(chain: Chain, q, qd, z, zd, bodies, armature, gravity,
 
 def rnea(chain: Chain, q, qd, qdd, *, bodies: Sequence[Inertia] | None = None,
          armature=None, gravity=GRAVITY) -> ca.SX:
-    """Inverse dynamics, eq. (3): τ = M(q) q̈ + C(q, q̇) q̇ + g(q) — the classical pass
-    (`rnea_bilinear` at z = q̇, without the polarisation's extra work):
+    """Inverse dynamics, eq. (3): τ = M(q) q̈ + C(q, q̇) q̇ + g(q) — the classical pass, which
+    is `rnea_slotine_li` at z = q̇ (any valid C gives the same C q̇):
       V_i = Ad V_{i-1} + A_i q̇_i,  V̇_i = Ad V̇_{i-1} + ad_{V_i} A_i q̇_i + A_i q̈_i,
       F_i = G_i V̇_i − ad_{V_i}ᵀ G_i V_i + Ad_{T_{i+1,i}}ᵀ F_{i+1},  τ_i = A_iᵀ F_i + arm_i q̈_i."""
-    bodies = chain.bodies if bodies is None else bodies
-    armature = chain.armature if armature is None else armature
-    zero = ca.SX.zeros(3, 1)
-    w, v, aw = zero, zero, zero
-    av = ca.SX(-gravity) if gravity is not None else zero
-    Ts = joint_transforms(chain, q)
-    fwd = []
-    for i, (T, a) in enumerate(zip(Ts, chain.axes, strict=True)):
-        A = ca.DM(a)
-        w, v = T.twist_to_child(w, v)
-        aw, av = T.twist_to_child(aw, av)
-        bw, bv = cross(w * qd[i], A), cross(v * qd[i], A)  # ad_V A q̇
-        w = w + A * qd[i]
-        aw, av = aw + A * qdd[i] + bw, av + bv
-        fwd.append((w, v, aw, av))
-    tau = [None] * chain.n
-    m_child, f_child = zero, zero
-    for i in reversed(range(chain.n)):
-        w, v, aw, av = fwd[i]
-        G = bodies[i]
-        m, f = G.momentum(aw, av)
-        hm, hf = G.momentum(w, v)
-        cm, cf = ad_star(w, v, hm, hf)
-        m, f = m + cm + m_child, f + cf + f_child
-        tau[i] = ca.dot(ca.DM(chain.axes[i]), m) + armature[i] * qdd[i]
-        if i > 0:
-            m_child, f_child = Ts[i].wrench_to_parent(m, f)
-    return ca.vertcat(*tau)
+    # W is then V (CasADi's CSE merges the identical expressions: the same 592 operations on
+    # the default arm as a pass of its own), ad_V A z the classical bias, −ad_Vᵀ G W −ad_Vᵀ G V
+    return _two_twist_pass(chain, q, qd, qd, qdd, bodies, armature, gravity, False)
 
 
 def gravity_torque(chain: Chain, q, **kw) -> ca.SX:

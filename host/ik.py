@@ -42,6 +42,7 @@ from .trajectory import (
     JointSamples,
     Trajectory,
     as_vector,
+    positive,
     rotation_angle,
 )
 
@@ -130,12 +131,7 @@ class CartesianIK:
                  qd_max=None, qdd_max=None, frame: str | None = None,
                  options: IKOptions | None = None, build_dir=None):
         _check_frame(robot, frame)
-        try:
-            rate = float(rate_hz)
-        except (TypeError, ValueError):
-            raise ModelError(f"rate_hz = {rate_hz!r}: not a number") from None
-        if not math.isfinite(rate) or rate <= 0:
-            raise ModelError(f"rate_hz = {rate_hz!r}: must be positive and finite")
+        rate = positive(rate_hz, "rate_hz")
         self.robot, self.n, self.rate, self.dt = robot, robot.n, rate, 1.0 / rate
         self.options = options or IKOptions()
         self.q_min, self.q_max, self.qd_min, self.qd_max = self._limits(q_min, q_max, qd_min,

@@ -76,7 +76,7 @@ def rotation_angle(R: np.ndarray) -> float:
 
 
 # -- input checks --------------------------------------------------------------------------------
-def _positive(value: float, what: str) -> float:
+def positive(value: float, what: str) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -121,7 +121,7 @@ class MinimumJerk:
     duration: float
 
     def __post_init__(self):
-        _positive(self.duration, "duration")
+        positive(self.duration, "duration")
 
     @staticmethod
     def fit(sd_max: float, sdd_max: float) -> MinimumJerk:
@@ -146,13 +146,13 @@ class Trapezoidal:
     sdd_max: float
 
     def __post_init__(self):
-        _positive(self.sd_max, "velocity limit")
-        _positive(self.sdd_max, "acceleration limit")
+        positive(self.sd_max, "velocity limit")
+        positive(self.sdd_max, "acceleration limit")
 
     @staticmethod
     def with_duration(duration: float) -> Trapezoidal:
         """The one-third rule: accelerate, cruise and brake for a third of `duration` each."""
-        T = _positive(duration, "duration")
+        T = positive(duration, "duration")
         return Trapezoidal(1.5 / T, 4.5 / T**2)
 
     @property
@@ -182,13 +182,13 @@ def time_scaling(profile: str, duration: float | None, lengths, v_max, a_max, wh
     if profile not in PROFILES:
         raise ModelError(f"{what}: profile {profile!r}: choose one of {', '.join(PROFILES)}")
     if duration is not None:
-        d = _positive(duration, f"{what}: duration")
+        d = positive(duration, f"{what}: duration")
         return MinimumJerk(d) if profile == "minimum_jerk" else Trapezoidal.with_duration(d)
     L = np.abs(np.asarray(lengths, dtype=float))
     v = np.broadcast_to(np.asarray(v_max, dtype=float), L.shape)
     a = np.broadcast_to(np.asarray(a_max, dtype=float), L.shape)
     for vi in np.concatenate([v, a]):
-        _positive(vi, f"{what}: a velocity or acceleration limit")
+        positive(vi, f"{what}: a velocity or acceleration limit")
     moving = L > 1e-12
     if not moving.any():
         raise ModelError(f"{what}: start and end coincide: give a duration, or use Hold")
@@ -327,7 +327,7 @@ class Hold:
     where the segment before it ends (resolved by `Trajectory`)."""
 
     def __init__(self, duration: float, *, pose=None, q=None):
-        self._duration = _positive(duration, "hold: duration")
+        self._duration = positive(duration, "hold: duration")
         if pose is not None and q is not None:
             raise ModelError("hold: give a pose or a joint position, not both")
         self.pose = None if pose is None else as_pose(pose, "hold pose")
@@ -408,7 +408,7 @@ class Trajectory:
 
     def grid(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
         """The control-rate times k/rate, k = 0 … ceil(duration·rate), and each one's segment."""
-        rate = _positive(rate_hz, "rate_hz")
+        rate = positive(rate_hz, "rate_hz")
         count = int(math.ceil(self.duration * rate - 1e-9)) + 1
         t = np.arange(count) / rate
         seg = np.clip(np.searchsorted(self.starts, t + 1e-12, side="right") - 1, 0,

@@ -289,7 +289,8 @@ def run_setup(bench: Bench, scenario: str) -> tuple[Setpoints, int, list[Event],
 
 
 def run_one(bench: Bench, scenario: str, controller: str, params=None,
-            progress: Callable[[str, float], None] | None = None) -> Run:
+            progress: Callable[[str, float], None] | None = None, engine: str = "c") -> Run:
+    """One co-simulated run; `engine` "c" (the loop in C) or "python" (its oracle)."""
     from .plant import PlantFMU
 
     s = bench.settings
@@ -298,7 +299,7 @@ def run_one(bench: Bench, scenario: str, controller: str, params=None,
     with PlantFMU(bench.fmu, plant_params, step=1.0 / s.rate) as plant:
         plant.set_input("payload_attached", scenario != "free" and s.payload > 0)
         report = (lambda f: progress(f"{scenario}/{controller}", f)) if progress else None
-        run = simulate(bench.lib, plant, controller, sp, vector, events, report)
+        run = simulate(bench.lib, plant, controller, sp, vector, events, report, engine)
     return _drop_settle(run, settle_steps, s.settle)
 
 

@@ -113,15 +113,21 @@ class PlantFMU:
         vrs = [self.vars[name].valueReference for name in self._names(family)]
         return (ctypes.c_uint * len(vrs))(*vrs)
 
-    def set_parameter(self, name: str, value) -> None:
+    def encode_input(self, name: str, value) -> tuple[str, list[int], list]:
+        """The variable family's type, value references and values (cast to the type), as
+        `set_parameter` sets them (and the C loop of host/cosim_c.py, for events)."""
         names = self._names(name)
         values = np.broadcast_to(np.asarray(value), (len(names),))
         kind = self.vars[names[0]].type
-        vrs = [self.vars[k].valueReference for k in names]
+        cast = {"Real": float, "Integer": int, "Boolean": bool}[kind]
+        return (kind, [self.vars[k].valueReference for k in names],
+                [cast(v) for v in values])
+
+    def set_parameter(self, name: str, value) -> None:
+        kind, vrs, values = self.encode_input(name, value)
         setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                   "Boolean": self.fmu.setBoolean}[kind]
-        cast = {"Real": float, "Integer": int, "Boolean": bool}[kind]
-        self._call(setter, vrs, [cast(v) for v in values])
+        self._call(setter, vrs, values)
 
     # -- stepping --------------------------------------------------------------------------
     def set_torque(self, tau) -> None:

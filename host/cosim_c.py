@@ -1,0 +1,114 @@
+"""The co-simulation's loop in C (templates/tvude_cosim.c), called once per run through ctypes.
+
+The loop library knows neither the robot nor the model: it drives the FMU instance fmpy
+instantiated, through that FMU's own fmi2 functions (by address, from its shared library),
+and the generated core's `tvude_step`, by address too. Python prepares everything before the
+loop (value references, the events' steps and values, the preallocated logs) and reads the
+logs after it; the C loop makes the same calls in the same order as host/cosim.py's Python
+loop, so both give the same bits (tests/test_cosim_engines.py).
+
+    loop = CLoop.get()
+    fail, k, t = loop.run(spec, k0, k1)     # spec: a CosimSpec (ctypes twin of tvude_cosim)
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+from tvude.codegen import __version__
+from tvude.codegen.errors import ModelError
+from tvude.codegen.toolchain import build_shared, load
+
+_P = ctypes.c_void_p
+_I = ctypes.c_int32
+TEMPLATE = Path(__file__).parent / "templates" / "tvude_cosim.c"
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+EV_KIND = {"Real": 0, "Integer": 1, "Boolean": 2}
+FAIL_NONE, FAIL_GET, FAIL_STEP, FAIL_EVENT = 0, 1, 2, 3
+
+
+class CosimSpec(ctypes.Structure):
+    """The ctypes twin of tvude_cosim (same fields, same order)."""
+
+    _fields_ = [("comp", _P), ("get_real", _P), ("set_real", _P), ("set_integer", _P),
+                ("set_boolean", _P), ("do_step", _P), ("vr_log", _P), ("vr_tau", _P),
+                ("n_log", _I), ("n", _I), ("step", _P), ("ctx", _P), ("diag", _P),
+                ("n_diag", _I), ("off_q", _I), ("off_qd", _I), ("period", ctypes.c_double),
+                ("sp_q", _P), ("sp_qd", _P), ("sp_qdd", _P), ("plant_log", _P),
+                ("ctl_log", _P), ("tau_log", _P), ("status", _P), ("n_events", _I),
+                ("ev_step", _P), ("ev_kind", _P), ("ev_first", _P), ("ev_count", _P),
+                ("ev_vr", _P), ("ev_value", _P)]
+
+
+def sources() -> dict[str, str]:
+    """The loop's source, with a header line naming it and the generator, and the FMI 2.0
+    headers it includes (fmpy's copy of the standard's)."""
+    from tvude.fmu.package import fmi_headers
+
+    head = (f"/* Built by tvude {__version__} from host/templates/{TEMPLATE.name}. "
+            "Do not edit. */\n")
+    files = {TEMPLATE.name: head + TEMPLATE.read_text()}
+    for name in FMI_HEADERS:
+        files[name] = (fmi_headers() / name).read_text()
+    return files
+
+
+class CLoop:
+    """The compiled loop library (built once per content, in the toolchain's cache)."""
+
+    _loaded: CLoop | None = None
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.dll = load(path)
+        self.dll.tvude_cosim_size.restype = ctypes.c_uint32
+        if self.dll.tvude_cosim_size() != ctypes.sizeof(CosimSpec):
+            raise ModelError(f"{path}: tvude_cosim layout differs from its ctypes twin")
+        self._run = self.dll.tvude_cosim_run
+        self._run.argtypes = [_P, _I, _I, _P, _P, _P]
+        self._run.restype = _I
+
+    @classmethod
+    def get(cls) -> CLoop:
+        if cls._loaded is None:
+            lib = build_shared(sources(), (TEMPLATE.name,), "cosim", "the co-simulation loop")
+            cls._loaded = CLoop(lib)
+        return cls._loaded
+
+    def run(self, spec: CosimSpec, k0: int, k1: int, time: float,
+            next_event: int) -> tuple[int, int, float, int]:
+        """Steps k0 .. k1-1 from the plant's `time`: (failure code, the step it stopped at,
+        the plant's time then, the next event)."""
+        t, e, where = ctypes.c_double(time), _I(next_event), _I(0)
+        fail = self._run(ctypes.byref(spec), k0, k1, ctypes.byref(t), ctypes.byref(e),
+                         ctypes.byref(where))
+        return int(fail), int(where.value), float(t.value), int(e.value)
+
+
+def fmi_address(dll: ctypes.CDLL, name: str) -> int:
+    """The address of one of the FMU's fmi2 functions, from its own shared library."""
+    return ctypes.cast(getattr(dll, name), _P).value
+
+
+def event_table(plant, events, times: np.ndarray) -> dict[str, np.ndarray]:
+    """The events as the C loop takes them: the step each applies at (the first step k with
+    time ≤ t_k + 1e-12, as the Python loop checks), its kind, value references and values."""
+    step, kind, first, count, vrs, values = [], [], [], [], [], []
+    due = times + 1e-12
+    for ev in events:
+        k = int(np.searchsorted(due, ev.time, side="left"))
+        if k >= len(times):
+            break  # never due within the run (and neither is any later one)
+        vtype, vr, val = plant.encode_input(ev.name, ev.value)
+        step.append(k)
+        kind.append(EV_KIND[vtype])
+        first.append(len(vrs))
+        count.append(len(vr))
+        vrs += vr
+        values += val
+    i32 = np.int32
+    return {"ev_step": np.array(step, dtype=i32), "ev_kind": np.array(kind, dtype=i32),
+            "ev_first": np.array(first, dtype=i32), "ev_count": np.array(count, dtype=i32),
+            "ev_vr": np.array(vrs, dtype=np.uint32), "ev_value": np.array(values, dtype=float)}

@@ -12,15 +12,46 @@ about as much as the model itself.
 
 from __future__ import annotations
 
+import atexit
 import ctypes
+import hashlib
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from tvude.codegen.errors import ModelError
+
+# FMU content (sha256) -> its model description and the folder it is unpacked in, shared by
+# every instance of this process: parsing the XML and unzipping cost more than a short run
+# (the folders go when the process exits)
+_UNPACKED: dict[str, tuple[object, str]] = {}
+# instances closed PlantFMUs left, fmi2Reset (as just instantiated), by (FMU content, instance
+# name), with their callbacks: loading fmpy's wrappers of the library costs more than a run
+_IDLE: dict[tuple[str, str], list[tuple[FMU2Slave, object, list]]] = {}
+_SHARED = threading.Lock()
+
+
+def _unpacked(path: Path) -> tuple[str, object, str]:
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    with _SHARED:
+        hit = _UNPACKED.get(digest)
+        if hit is None or not Path(hit[1]).is_dir():
+            md = read_model_description(str(path))
+            folder = tempfile.mkdtemp(prefix="tvude-plant-")
+            extract(str(path), folder)
+            atexit.register(shutil.rmtree, folder, True)
+            hit = _UNPACKED[digest] = (md, folder)
+    return (digest, *hit)
+
+
+def _idle(key: tuple[str, str]):
+    with _SHARED:
+        free = _IDLE.get(key)
+        return free.pop() if free else None
 
 
 class PlantError(RuntimeError):
@@ -33,19 +64,23 @@ class PlantFMU:
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"{self.path}: no such FMU")
-        self.md = read_model_description(str(self.path))
-        self._dir = tempfile.mkdtemp(prefix="tvude-plant-")
-        extract(str(self.path), self._dir)
+        digest, self.md, self._dir = _unpacked(self.path)
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.n = sum(1 for name in self.vars if name.startswith("tau["))
         self.step_size = step
         self.time = start_time
         self.log: list[str] = []
-        self._logger_cb = None
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=instance)
-        self.fmu.instantiate(loggingOn=False, callbacks=self._callbacks())
+        self._key = (digest, instance)
+        idle = _idle(self._key)
+        if idle is not None:
+            self.fmu, self._logger_cb, self._sink = idle
+            self._sink[0] = self.log  # the instance's messages go to this log now
+        else:
+            self._sink = [self.log]
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=instance)
+            self.fmu.instantiate(loggingOn=False, callbacks=self._callbacks())
         try:
             self.fmu.setupExperiment(startTime=start_time)
             self.fmu.enterInitializationMode()
@@ -85,8 +120,10 @@ class PlantFMU:
             free,
         )
 
+        sink = self._sink
+
         def logger(env, name, status, category, message):
-            self.log.append(message.decode(errors="replace"))
+            sink[0].append(message.decode(errors="replace"))
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -165,14 +202,23 @@ class PlantFMU:
         return view.copy()
 
     def close(self) -> None:
-        if self.fmu is not None:
-            try:
-                self.fmu.terminate()
-            except Exception:  # noqa: BLE001 - terminating after an error is best effort
-                pass
-            self.fmu.freeInstance()
-            self.fmu = None
-        shutil.rmtree(self._dir, ignore_errors=True)
+        """Terminates the instance; it is reset and kept for the next PlantFMU of this FMU
+        (freed if the reset fails)."""
+        if self.fmu is None:
+            return
+        fmu, self.fmu = self.fmu, None
+        self._sink[0] = []  # nothing more reaches this object's log
+        try:
+            fmu.terminate()
+        except Exception:  # noqa: BLE001 - terminating after an error is best effort
+            pass
+        try:
+            fmu.reset()
+        except Exception:  # noqa: BLE001 - not reusable: freed below
+            fmu.freeInstance()
+            return
+        with _SHARED:
+            _IDLE.setdefault(self._key, []).append((fmu, self._logger_cb, self._sink))
 
     def __enter__(self) -> PlantFMU:
         return self

@@ -132,3 +132,29 @@ def test_the_default_engine_is_the_c_loop(benches, monkeypatch):
     assert np.isfinite(run.signals["q"]).all()
     with pytest.raises(ModelError, match="unknown co-simulation engine 'fortran'"):
         run_one(bench, "free", "tvude", engine="fortran")
+
+
+def test_a_reused_plant_instance_starts_afresh(benches):
+    """Closed PlantFMUs leave their instance, fmi2Reset, to the next one (host/plant.py): a
+    run after another with different parameters and events gives the first run's bits, and
+    the messages of one instance's user do not reach the next one's log."""
+    bench = benches[(1000, 1)]
+    first = _both(bench, [])["c"][0]
+    sp, plant = _plant(bench)
+    with plant:
+        kept = plant.fmu
+    other = dict(run_setup(bench, "free")[3], seed=99, delay_steps=4, internal_step=2.5e-4)
+    sp, _, _, _ = run_setup(bench, "free")
+    with PlantFMU(bench.fmu, other, step=1e-3) as plant:
+        assert plant.fmu is kept  # the instance the last one left, with other parameters
+        plant.set_input("payload_attached", False)
+        simulate(bench.lib, plant, "ude", sp, bench.params_for("ude").vector,
+                 [Event(0.2, "wrench_fx", 30.0)])
+        with pytest.raises(PlantError):
+            plant.set_input("seed", 3)  # logged in this object's log
+        assert "seed" in plant.last_message()
+    again = _both(bench, [])["c"][0]
+    assert_same(first, again)
+    sp, plant = _plant(bench)
+    with plant:
+        assert plant.log == []

@@ -12,8 +12,11 @@ measurement at t_{k+1}: the one-step delay of co-simulation falls between the pl
 and its next output, as it does in a sampled loop with an instantaneous controller. Extra
 computation or bus delay is the plant's `delay_steps` (whole samples).
 
-The loop does no Python arithmetic per step: values move by pointer between the FMU, the
-controller and a preallocated log (one row per step), so a step costs a handful of C calls.
+Values move by pointer between the FMU, the controller and a preallocated log (one row per
+step). The loop runs in C by default (`engine="c"`: host/templates/tvude_cosim.c through
+host/cosim_c.py, the FMU's own fmi2 functions and the core's tvude_step called from C, the
+events turned into step numbers before the loop); `engine="python"` runs the same calls from
+Python, the oracle the C loop is tested against bit for bit (tests/test_cosim_engines.py).
 """
 
 from __future__ import annotations

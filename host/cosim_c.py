@@ -27,6 +27,7 @@ TEMPLATE = Path(__file__).parent / "templates" / "tvude_cosim.c"
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 EV_KIND = {"Real": 0, "Integer": 1, "Boolean": 2}
 FAIL_NONE, FAIL_GET, FAIL_STEP, FAIL_EVENT = 0, 1, 2, 3
+EV_MAX_VALUES = 64  # the C loop's buffer for one event's integer or boolean values
 
 
 class CosimSpec(ctypes.Structure):
@@ -102,6 +103,9 @@ def event_table(plant, events, times: np.ndarray) -> dict[str, np.ndarray]:
         if k >= len(times):
             break  # never due within the run (and neither is any later one)
         vtype, vr, val = plant.encode_input(ev.name, ev.value)
+        if vtype != "Real" and len(vr) > EV_MAX_VALUES:
+            raise ModelError(f"event {ev.name}: {len(vr)} values, the loop takes at most "
+                             f"{EV_MAX_VALUES} at once")
         step.append(k)
         kind.append(EV_KIND[vtype])
         first.append(len(vrs))

@@ -121,6 +121,18 @@ def test_a_refused_step_fails_both_alike(benches):
     assert messages[0].startswith("t = 0.25 s: the plant refused the step: the state became")
 
 
+def test_the_loop_source_is_deterministic_and_names_itself():
+    from tvude.codegen import __version__
+    from tvude.host.cosim_c import CLoop, sources
+
+    a, b = sources(), sources()
+    assert a == b
+    head = a["tvude_cosim.c"].splitlines()[0]
+    assert f"tvude {__version__}" in head and "host/templates/tvude_cosim.c" in head
+    assert "malloc" not in a["tvude_cosim.c"]
+    CLoop.get()  # built with the host flags: -Wall -Wextra -Werror -pedantic
+
+
 def test_the_default_engine_is_the_c_loop(benches, monkeypatch):
     bench = benches[(1000, 1)]
 

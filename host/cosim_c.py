@@ -116,3 +116,24 @@ def event_table(plant, events, times: np.ndarray) -> dict[str, np.ndarray]:
     return {"ev_step": np.array(step, dtype=i32), "ev_kind": np.array(kind, dtype=i32),
             "ev_first": np.array(first, dtype=i32), "ev_count": np.array(count, dtype=i32),
             "ev_vr": np.array(vrs, dtype=np.uint32), "ev_value": np.array(values, dtype=float)}
+
+
+def time_alone(plant, ctl, setpoint: np.ndarray, period: float, steps: int) -> dict:
+    """(wall s, CPU s) of `steps` plant steps alone and of `steps` controller steps alone,
+    called from C as the loop calls them (tools/bench_cosim.py splits the loop's time so)."""
+    import time
+
+    q = np.ascontiguousarray(setpoint, dtype=float)
+    zero, tau = np.zeros_like(q), np.zeros_like(q)
+    spec = CosimSpec(comp=plant.raw_comp, do_step=fmi_address(plant.fmu.dll, "fmi2DoStep"),
+                     period=period, step=ctypes.cast(ctl.lib.dll.tvude_step, _P).value,
+                     ctx=ctl.ctx, n=q.size, sp_q=q.ctypes.data, sp_qd=zero.ctypes.data,
+                     sp_qdd=zero.ctypes.data, tau_log=tau.ctypes.data)
+    repeat = CLoop.get().dll.tvude_cosim_repeat
+    repeat.argtypes, repeat.restype = [_P, _I, _I], None
+    out = {}
+    for what, name in enumerate(("plant", "controller")):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        repeat(ctypes.byref(spec), what, steps)
+        out[name] = (time.perf_counter() - t0, time.thread_time() - c0)
+    return out

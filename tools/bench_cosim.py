@@ -10,9 +10,11 @@ scenario's line, TvUDE), with a breakdown, against the usual glue.
           getReal) and the controller step evaluated by casadi.Function (CasADi's own VM)
 
 Breakdown of ours (medians, µs per control step): the plant's fmi2DoStep alone and the
-controller's tvude_step alone (each timed in a loop of ctypes calls, so each includes a
-ctypes call's overhead), the IK plan, the FMU's instantiation, and the harness (the rest:
-instantiation, FMI reads and writes, logging, the loop). `loop_realtime_factor` leaves the IK
+controller's tvude_step alone (each called from C as the loop calls it, on the same FMU
+and core: host/cosim_c.py's time_alone), the IK plan, the FMU's instantiation, and the
+harness (the rest: instantiation, FMI reads and writes, events, logging, the loop). Wall
+time and this thread's CPU time (the machine is shared: CPU time counts less of the others'
+load). `loop_realtime_factor` leaves the IK
 plan out: what each run costs when runs share a plan (the experiment's three controllers,
 a sweep's samples).
 
@@ -27,6 +29,7 @@ import statistics
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -43,101 +46,100 @@ def main(argv=None) -> int:
     from tvude.codegen.controller import build_derive, build_step
     from tvude.codegen.model import load_robot
     from tvude.host.cosim import simulate
+    from tvude.host.cosim_c import time_alone
     from tvude.host.experiments import Settings, plan_setpoints, prepare
     from tvude.host.plant import PlantFMU
 
     robot = load_robot()
     settings = Settings(settle=0.0, duration=SECONDS, move_time=3.0)
-    times: dict[str, list[float]] = {k: [] for k in (
-        "total", "ik", "instantiate", "loop", "plant", "controller", "python_loop", "peer",
-        "total_cpu", "loop_cpu")}
+    wall: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}  # this thread's CPU time: less of the shared machine's load
+
+    @contextmanager
+    def timed(key: str):
+        c0, t0 = time.thread_time(), time.perf_counter()
+        yield
+        wall.setdefault(key, []).append(time.perf_counter() - t0)
+        cpu.setdefault(key, []).append(time.thread_time() - c0)
+
     with tempfile.TemporaryDirectory() as tmp:
         bench = prepare(robot, ["free"], ["tvude"], settings, Path(tmp))
         s = bench.settings
 
-        def one_run(engine: str) -> tuple[float, float, float, float, float, float]:
-            c0, t0 = time.thread_time(), time.perf_counter()
-            sp, _ = plan_setpoints(robot, s, "free", bench.ik)
-            t1 = time.perf_counter()
-            with PlantFMU(bench.fmu, {"q0": sp.q[0]}) as plant:
-                plant.set_input("payload_attached", False)
-                c2, t2 = time.thread_time(), time.perf_counter()
-                simulate(bench.lib, plant, "tvude", sp, bench.params.vector, engine=engine)
-                c3, t3 = time.thread_time(), time.perf_counter()
-            return (time.perf_counter() - t0, t1 - t0, t2 - t1, t3 - t2, time.thread_time() - c0,
-                    c3 - c2)
+        def one_run(engine: str, prefix: str) -> None:
+            with timed(prefix + "total"):
+                with timed(prefix + "ik"):
+                    sp, _ = plan_setpoints(robot, s, "free", bench.ik)
+                with timed(prefix + "instantiate"):
+                    plant = PlantFMU(bench.fmu, {"q0": sp.q[0]})
+                with plant:
+                    plant.set_input("payload_attached", False)
+                    with timed(prefix + "loop"):
+                        simulate(bench.lib, plant, "tvude", sp, bench.params.vector,
+                                 engine=engine)
 
-        one_run("c")  # the loop library's first build or load is not the run's cost
+        one_run("c", "warm-up ")  # the loop library's first build or load is not a run's cost
         for _ in range(args.reps):
-            total, ik, inst, loop, total_cpu, loop_cpu = one_run("c")
-            for key, value in (("total", total), ("ik", ik), ("instantiate", inst),
-                               ("loop", loop), ("total_cpu", total_cpu), ("loop_cpu", loop_cpu)):
-                times[key].append(value)
-            times["python_loop"].append(one_run("python")[3])
-            with PlantFMU(bench.fmu, {"q0": np.asarray(s.q0)}) as plant:
-                step, comp = plant.raw_do_step, plant.raw_comp
-                t3 = time.perf_counter()
-                t = 0.0
-                for _k in range(STEPS):
-                    step(comp, t, 1e-3, 1)
-                    t += 1e-3
-                times["plant"].append(time.perf_counter() - t3)
+            one_run("c", "")
+            one_run("python", "python ")
             ctl = bench.lib.controller()
             ctl.set_params(bench.params.vector)
-            fn, args_c = bench.lib.dll.tvude_step, ctl._args
-            t4 = time.perf_counter()
-            for _k in range(STEPS):
-                fn(*args_c)
-            times["controller"].append(time.perf_counter() - t4)
+            with PlantFMU(bench.fmu, {"q0": np.asarray(s.q0)}) as plant:
+                alone = time_alone(plant, ctl, np.asarray(s.q0), 1e-3, STEPS)
+            for key, (w, c) in alone.items():
+                wall.setdefault(key, []).append(w)
+                cpu.setdefault(key, []).append(c)
         # the usual glue
         f = build_step(robot, "tvude")
         d = np.asarray(build_derive(robot)(bench.params.vector)).ravel()
         for _ in range(max(2, args.reps // 3)):
             sp, _ = plan_setpoints(robot, s, "free", bench.ik)
-            t0 = time.perf_counter()
-            peer_loop(bench, f, d, sp)
-            times["peer"].append(time.perf_counter() - t0)
-    med = {k: statistics.median(v) for k, v in times.items()}
-    spread = {k: [min(v), max(v)] for k, v in times.items()}
-    harness = med["total"] - med["ik"] - med["plant"] - med["controller"]
+            with timed("peer"):
+                peer_loop(bench, f, d, sp)
+    med = {k: statistics.median(v) for k, v in wall.items() if not k.startswith("warm-up")}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items() if not k.startswith("warm-up")}
+    spread = {k: [min(v), max(v)] for k, v in wall.items() if not k.startswith("warm-up")}
+
+    def breakdown(m: dict[str, float]) -> dict[str, float]:
+        us = {k: 1e6 * m[k] / STEPS for k in ("plant", "controller", "ik", "instantiate")}
+        us["harness"] = 1e6 * (m["total"] - m["ik"] - m["plant"] - m["controller"]) / STEPS
+        us["loop_c"], us["loop_python"] = (1e6 * m[k] / STEPS for k in ("loop", "python loop"))
+        return us
+
     rtf, rtf_peer = SECONDS / med["total"], SECONDS / med["peer"]
     rtf_loop = SECONDS / (med["total"] - med["ik"])
-    rtf_python = SECONDS / (med["ik"] + med["instantiate"] + med["python_loop"])
-    rtf_cpu = SECONDS / med["total_cpu"]  # this thread's CPU time: less of the machine's load
-
-    def us(x: float) -> float:
-        return 1e6 * x / STEPS
-
+    rtf_python = SECONDS / med["python total"]
+    rtf_cpu, rtf_loop_cpu = SECONDS / med_cpu["total"], SECONDS / (med_cpu["total"] -
+                                                                   med_cpu["ik"])
+    b, b_cpu = breakdown(med), breakdown(med_cpu)
     print(f"default arm, {SECONDS:g} s at 1 kHz, TvUDE, free scenario (median of {args.reps}; "
           "min–max in brackets)")
-    print(f"{'':<46}{'wall s':>9}{'real-time ×':>13}")
-    rows = (("tvude: IK plan + FMU + loop in C", med["total"], rtf, spread["total"]),
-            ("  the same, the IK plan shared", med["total"] - med["ik"], rtf_loop, None),
-            ("python: the same, the loop in Python", SECONDS / rtf_python, rtf_python, None),
-            ("peer: fmpy FMU2Slave API + casadi.Function", med["peer"], rtf_peer,
-             spread["peer"]))
-    for label, wall, factor, rng in rows:
-        extra = f"  [{SECONDS / rng[1]:.0f}–{SECONDS / rng[0]:.0f}]" if rng else ""
-        print(f"{label:<46}{wall:>9.4f}{factor:>13.1f}{extra}")
-    print(f"breakdown (µs per step): plant {us(med['plant']):.2f}, controller "
-          f"{us(med['controller']):.2f}, IK {us(med['ik']):.2f}, harness {us(harness):.2f} "
-          f"(of which instantiation {us(med['instantiate']):.2f}); the loop in C "
-          f"{us(med['loop']):.2f} per step, in Python {us(med['python_loop']):.2f}")
-    print(f"ratio {med['total'] / med['peer']:.3f}; real-time factor {rtf:.1f} (target ≥ 200); "
-          f"on this thread's CPU time {rtf_cpu:.1f}, the loop in C alone "
-          f"{us(med['loop_cpu']):.2f} µs CPU per step")
+    print(f"{'':<46}{'wall s':>9}{'real-time ×':>13}{'on CPU time':>13}")
+    rows = (("tvude: IK plan + FMU + loop in C", "total", rtf, rtf_cpu),
+            ("  the same, the IK plan shared", None, rtf_loop, rtf_loop_cpu),
+            ("python: the same, the loop in Python", "python total", rtf_python,
+             SECONDS / med_cpu["python total"]),
+            ("peer: fmpy FMU2Slave API + casadi.Function", "peer", rtf_peer,
+             SECONDS / med_cpu["peer"]))
+    for label, key, factor, factor_cpu in rows:
+        extra = (f"  [{SECONDS / spread[key][1]:.0f}–{SECONDS / spread[key][0]:.0f}]"
+                 if key else "")
+        wall_s = med[key] if key else SECONDS / factor
+        print(f"{label:<46}{wall_s:>9.4f}{factor:>13.1f}{factor_cpu:>13.1f}{extra}")
+    for what, u in (("wall", b), ("CPU", b_cpu)):
+        print(f"breakdown, {what} µs per step: plant {u['plant']:.2f}, controller "
+              f"{u['controller']:.2f}, IK {u['ik']:.2f}, harness {u['harness']:.2f} (of which "
+              f"instantiation {u['instantiate']:.2f}); the whole loop in C {u['loop_c']:.2f}, "
+              f"in Python {u['loop_python']:.2f}")
+    print(f"ratio {med['total'] / med['peer']:.3f}; real-time factor {rtf:.1f} (target ≥ 200)")
     if args.json:
         Path(args.json).write_text(json.dumps({
             "ratio": med["total"] / med["peer"], "peer": "fmpy FMU2Slave API + casadi.Function",
             "engine": "c", "realtime_factor": rtf, "peer_realtime_factor": rtf_peer,
             "loop_realtime_factor": rtf_loop, "python_engine_realtime_factor": rtf_python,
-            "cpu_realtime_factor": rtf_cpu,
-            "reps": args.reps, "medians_s": med, "min_max_s": spread,
-            "breakdown_us_per_step": {
-                "plant": us(med["plant"]), "controller": us(med["controller"]),
-                "ik": us(med["ik"]), "harness": us(harness),
-                "instantiate": us(med["instantiate"]), "loop_c": us(med["loop"]),
-                "loop_python": us(med["python_loop"])}}, indent=2) + "\n")
+            "cpu_realtime_factor": rtf_cpu, "cpu_loop_realtime_factor": rtf_loop_cpu,
+            "reps": args.reps, "medians_s": med, "cpu_medians_s": med_cpu, "min_max_s": spread,
+            "breakdown_us_per_step": b, "cpu_breakdown_us_per_step": b_cpu}, indent=2) + "\n")
     return 0
 
 

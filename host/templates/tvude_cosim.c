@@ -120,3 +120,19 @@ int32_t tvude_cosim_run(const tvude_cosim *s, int32_t k0, int32_t k1, double *ti
     *where = k;
     return fail;
 }
+
+/* For tools/bench_cosim.py, to split the loop's time: `count` plant steps alone (what 0, the
+ * torque input as it stands) or controller steps alone (what 1, measured = desired at the
+ * first setpoint), called as the loop calls them. */
+void tvude_cosim_repeat(const tvude_cosim *s, int32_t what, int32_t count) {
+    double t = 0;
+    int32_t k;
+    for (k = 0; k < count; ++k) {
+        if (what == 0) {
+            (void)s->do_step(s->comp, t, s->period, fmi2True);
+            t += s->period;
+        } else {
+            (void)s->step(s->ctx, s->sp_q, s->sp_qd, s->sp_q, s->sp_qd, s->sp_qdd, s->tau_log);
+        }
+    }
+}

@@ -170,3 +170,17 @@ def test_a_reused_plant_instance_starts_afresh(benches):
     sp, plant = _plant(bench)
     with plant:
         assert plant.log == []
+
+
+def test_c_loops_in_threads_give_the_sequential_bits(benches):
+    """The C loop runs without the GIL (a ctypes call): runs in threads, each with its own
+    plant instance and controller, give what they give one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    bench = benches[(1000, 1)]
+    jobs = [("free", "tvude"), ("transient", "ude"), ("static", "pd"), ("free", "ude")]
+    alone = [run_one(bench, sc, c) for sc, c in jobs]
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        together = list(pool.map(lambda job: run_one(bench, *job), jobs))
+    for a, b in zip(alone, together, strict=True):
+        assert_same(a, b)

@@ -172,6 +172,68 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from tvude.host.experiments import Settings
+    from tvude.host.progress import Progress
+    from tvude.host.sweep import Study, design, gain_values, run_sweep, to_table
+    from tvude.host.sweep_report import figures, markdown, summary
+
+    controllers = tuple(c.strip() for c in args.controller.split(",") if c.strip())
+    for c in controllers:
+        if c not in REPORT_ORDER:
+            raise ModelError(f"unknown controller '{c}' (known: {', '.join(REPORT_ORDER)})")
+    vary = None if args.vary is None else [v.strip() for v in args.vary.split(",") if v.strip()]
+
+    def resolve(path):
+        return None if path is None else str(Path(path).resolve())
+
+    study = Study(args.scenario, resolve(args.urdf), resolve(args.config), args.base, args.tip,
+                  controllers, Settings(duration=args.duration))
+    _robot(args)  # the model and its config load here before any worker starts
+    samples = design(study, args.samples, args.seed, plants=args.plants, kind=args.design,
+                     vary=vary, levels=args.levels)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+    if args.workers is not None and args.workers < 1:
+        raise ModelError(f"--workers {args.workers}: must be at least 1")
+    print(f"tvude sweep: {args.scenario}, {len(samples)} samples ({args.design}, seed "
+          f"{args.seed}) × {', '.join(controllers)}", file=sys.stderr)
+    result = run_sweep(study, samples, scheduler=args.scheduler, workers=args.workers,
+                       chunk=args.chunk, serial=args.serial, progress=Progress())
+    rows = result.rows
+    import pyarrow.parquet as pq
+
+    pq.write_table(to_table(rows), out / "sweep.parquet")
+    summ = summary(rows, controllers, args.scenario)
+    header = (f"{len(samples)} samples ({args.design} design, seed {args.seed}) × "
+              f"{len(controllers)} controllers, {result.where}: {result.seconds:.1f} s "
+              f"({result.seconds / len(samples):.3f} s a sample). Factors varied: "
+              f"{', '.join(summ['varied']) or 'none'} (host/sweep.py FACTORS).")
+    by_id = {s["sample"]: s for s in samples}
+    gains = {c: gain_values(study, by_id[r["sample"]])[c]
+             for c, r in summ["recommended"].items() if r is not None}
+    (out / "report.md").write_text(markdown(rows, controllers, args.scenario, summ, header,
+                                            gains))
+    plots = figures(rows, controllers, summ, out)
+    doc = {"scenario": args.scenario, "samples": len(samples), "seed": args.seed,
+           "design": args.design, "where": result.where, "workers": result.workers,
+           "seconds": result.seconds, "recommended_gains": gains, **summ}
+    text = json.dumps(doc, indent=2) + "\n"
+    (out / "summary.json").write_text(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    print((out / "report.md").read_text())
+    print(f"table: {out / 'sweep.parquet'}; figures: {', '.join(str(p) for p in plots)}; "
+          f"report: {out / 'report.md'}")
+    return 0
+
+
 def cmd_firmware_build(args: argparse.Namespace) -> int:
     from tvude.codegen.bus import bus_definition
     from tvude.codegen.gains import controller_gains
@@ -266,6 +328,34 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: any free port)")
     _add_robot_args(ex)
     ex.set_defaults(func=cmd_experiment)
+    sw = sub.add_parser("sweep", help="Monte-Carlo or grid study of an experiment over plant "
+                        "uncertainty and gains, on Dask")
+    sw.add_argument("scenario", choices=("free", "static", "transient"))
+    sw.add_argument("--samples", type=int, default=100, help="Monte-Carlo: samples (default 100)")
+    sw.add_argument("--seed", type=int, default=0, help="the study's seed (default 0)")
+    sw.add_argument("--plants", type=int, default=10, help="Monte-Carlo: plants every gain set "
+                    "meets (samples = gain sets × plants; default 10)")
+    sw.add_argument("--design", choices=("mc", "grid"), default="mc",
+                    help="mc: Monte-Carlo (default); grid: every combination of --levels "
+                    "values of the --vary factors")
+    sw.add_argument("--vary", default=None, help="comma-separated factors to vary (default: "
+                    "all; host/sweep.py FACTORS), the others nominal")
+    sw.add_argument("--levels", type=int, default=3, help="grid: values per factor (default 3)")
+    sw.add_argument("--controller", default=",".join(REPORT_ORDER),
+                    help=f"comma-separated: {', '.join(CONTROLLERS)} (default: all three)")
+    sw.add_argument("--duration", type=float, default=None,
+                    help="recorded time, s (default 4 s; transient 2.5 s)")
+    sw.add_argument("--scheduler", default=None, help="address of a running Dask scheduler "
+                    "(default: a LocalCluster on this machine)")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="LocalCluster: worker processes (default: one a core)")
+    sw.add_argument("--serial", action="store_true",
+                    help="run in this process, without Dask (the baseline of the speed-up)")
+    sw.add_argument("--chunk", type=int, default=4, help="samples a task (default 4)")
+    sw.add_argument("--out", default="out/sweep", help="output folder")
+    sw.add_argument("--json", default=None, help="also write the summary JSON here")
+    _add_robot_args(sw)
+    sw.set_defaults(func=cmd_sweep)
     return parser
 
 

@@ -100,23 +100,31 @@ def stability_settings(robot: Robot, rate: float | None = None, delay: int | Non
             raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(known)})")
     ctl = cfg.sections.get("controller", {})
     plant = cfg.sections.get("plant", {})
-    if rate is None:
-        rate = ctl.get("rate", 1.0 / ctl["T"] if "T" in ctl else 1000.0)
+    source = f"{cfg.path}: " if cfg.path else ""
     given = {"rate": rate, "delay": delay, "margin": margin, "velocity_filter": velocity_filter}
+    if rate is None and "rate" not in ctl and "T" in ctl:
+        T = ctl["T"]
+        if isinstance(T, bool) or not isinstance(T, int | float) or not T > 0:
+            raise ModelError(f"{source}[controller]: T = {T!r} must be a positive number (s)")
+        rate = 1.0 / T
+    payloads = table.get("payloads", DEFAULT_PAYLOADS)
+    if not isinstance(payloads, list | tuple) or not all(
+            isinstance(m, int | float) and not isinstance(m, bool) for m in payloads):
+        raise ModelError(f"{where}: payloads = {payloads!r} must be a list of masses (kg)")
     where_of = {"rate": "[controller] rate", "delay": "[stability] delay_steps",
                 "margin": "[stability] margin", "velocity_filter": "[plant] velocity_filter",
                 "payloads": "[stability] payloads", "gain_form": "[controller] gain_form"}
     flag_of = {"rate": "--rate", "delay": "--delay-steps", "margin": "--margin",
                "velocity_filter": "velocity_filter"}
     if rate is None:
-        rate = ctl.get("rate", 1.0 / ctl["T"] if "T" in ctl else 1000.0)
+        rate = ctl.get("rate", 1000.0)
     values = dict(
         rate=rate,
         delay=table.get("delay_steps", DEFAULT_DELAY) if delay is None else delay,
         velocity_filter=(plant.get("velocity_filter", 0.002) if velocity_filter is None
                          else velocity_filter),
         margin=table.get("margin", DEFAULT_MARGIN) if margin is None else margin,
-        payloads=tuple(table.get("payloads", DEFAULT_PAYLOADS)),
+        payloads=tuple(payloads),
         gain_form=ctl.get("gain_form", "diagonal"))
     try:
         return StabilitySettings(**values)
@@ -124,7 +132,6 @@ def stability_settings(robot: Robot, rate: float | None = None, delay: int | Non
         field_ = str(exc).split(" ", 1)[0]
         if given.get(field_) is not None:
             raise ModelError(f"{flag_of[field_]}: {exc}") from None
-        source = f"{cfg.path}: " if cfg.path else ""
         raise ModelError(f"{source}{where_of.get(field_, '[stability]')}: {exc}") from None
 
 

@@ -87,9 +87,20 @@ class Experiment:
     assumed: list[str] = field(default_factory=list)  # defaults taken for missing drive data
 
 
+def _numbers(value) -> np.ndarray | None:
+    """`value` as an array of floats, or None if it is not numbers (a string, a table)."""
+    if isinstance(value, bool | str | dict) or (isinstance(value, list) and any(
+            isinstance(v, bool | str | dict | list) for v in value)):
+        return None
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
 def _pose(robot: Robot, value, what: str) -> tuple[float, ...]:
-    q = np.asarray(value, dtype=float)
-    if q.shape != (robot.n,) or not np.all(np.isfinite(q)):
+    q = _numbers(value)
+    if q is None or q.shape != (robot.n,) or not np.all(np.isfinite(q)):
         raise ModelError(f"experiment: {what} must be {robot.n} finite joint angles")
     return tuple(q)
 
@@ -123,12 +134,15 @@ def experiment_defaults(robot: Robot, s: Settings) -> Settings:
             else np.array([1.0, 0.0, 0.0])
         u = -radial + np.cross([0.0, 0.0, 1.0], radial)
         disp = (GENERIC_LINE_FRACTION * reach(robot) * u / np.linalg.norm(u)).tolist()
-    disp = np.asarray(disp, dtype=float)
-    if disp.shape != (3,) or not np.all(np.isfinite(disp)):
+    disp = _numbers(disp)
+    if disp is None or disp.shape != (3,) or not np.all(np.isfinite(disp)):
         raise ModelError("experiment: displacement must be 3 finite numbers (m)")
     joints = s.joints
     if joints is None:
         shown = table.get("joints_shown", robot.joint_names)
+        if not isinstance(shown, list) or not all(isinstance(j, str) for j in shown):
+            raise ModelError(f"{robot.config.path}: [experiment]: joints_shown = {shown!r} must "
+                             "be a list of joint names")
         unknown = [j for j in shown if j not in robot.joint_names]
         if unknown:
             raise ModelError(f"{robot.config.path}: [experiment]: joints_shown: unknown joint "

@@ -1,0 +1,65 @@
+#!/usr/bin/env python3
+"""Speed-up of `tvude sweep` on a LocalCluster over one process: the same Monte-Carlo of an
+experiment (default: the transient, three controllers) run serially in this process and on a
+LocalCluster of `--workers` processes; the tables must be identical. Times include each
+process's one build (core, FMU, IK per rate); the steady rate is the samples after the first
+chunk of each process.
+
+    python tools/bench_sweep.py [--samples 500] [--serial-samples N] [--workers 2]
+                                [--json FILE]
+
+`--serial-samples` < samples times the serial run on the first N samples only and
+extrapolates its steady per-sample time (said so in the output).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=500)
+    ap.add_argument("--serial-samples", type=int, default=None)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--scenario", default="transient")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    from tvude.host.sweep import Study, _bench, _sorted, design, evaluate_chunk, run_sweep, to_table
+
+    study = Study(args.scenario)
+    samples = design(study, args.samples, args.seed)
+    n_serial = min(args.serial_samples or args.samples, args.samples)
+    t0 = time.perf_counter()
+    for rate in sorted({s["rate"] for s in samples}):
+        _bench(study, rate)  # this process's builds, timed apart
+    build = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    serial_rows = evaluate_chunk(study, samples[:n_serial])
+    serial_steady = (time.perf_counter() - t1) / n_serial
+    serial_total = build + serial_steady * args.samples
+    cluster = run_sweep(study, samples, workers=args.workers)
+    same = (to_table(_sorted(serial_rows, study)).equals(to_table(cluster.rows))
+            if n_serial == args.samples else None)
+    out = {"scenario": args.scenario, "samples": args.samples, "controllers": 3,
+           "workers": cluster.workers, "cpus": os.cpu_count(),
+           "serial": {"build_s": build, "per_sample_s": serial_steady,
+                      "samples_timed": n_serial, "total_s": serial_total,
+                      "extrapolated": n_serial < args.samples},
+           "cluster": {"total_s": cluster.seconds, "per_sample_s": cluster.seconds
+                       / args.samples},
+           "speedup": serial_total / cluster.seconds, "tables_identical": same}
+    print(json.dumps(out, indent=2))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -106,6 +106,8 @@ def read_config(path: str | Path | None) -> RobotConfig:
         raise ModelError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{path}: malformed TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ModelError(f"{path}: not a UTF-8 text file (TOML is UTF-8)") from None
     for key in data:
         if key not in SECTIONS:
             raise ModelError(f"{path}: unknown table [{key}] (known: {', '.join(SECTIONS)})")

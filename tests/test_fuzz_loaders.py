@@ -260,6 +260,15 @@ def test_found_config_values_of_the_wrong_type(tmp_path, section, line, message)
     assert message in str(exc.value) and "\n" not in str(exc.value)
 
 
+def test_found_toml_not_utf8_is_one_line(tmp_path):
+    """Found by tools/fuzz_atheris.py toml: one byte 0xc2 (a lead byte without its
+    continuation) made tomllib's UnicodeDecodeError escape."""
+    path = tmp_path / "arm.toml"
+    path.write_bytes(b"a = 1 # \xc2\n")
+    with pytest.raises(ModelError, match="not a UTF-8 text file"):
+        load_robot(None, config=path)
+
+
 def test_found_newline_in_a_key_stays_one_line(default_arm):
     from tvude.fmu.plant import plant_values
 

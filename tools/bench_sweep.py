@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """Speed-up of `tvude sweep` on a LocalCluster over one process: the same Monte-Carlo of an
 experiment (default: the transient, three controllers) run serially in this process and on a
-LocalCluster of `--workers` processes; the tables must be identical. Times include each
-process's one build (core, FMU, IK per rate); the steady rate is the samples after the first
-chunk of each process.
+LocalCluster of `--workers` processes; the tables must be identical. The serial time is
+this process's build (core, FMU, IK per rate; timed apart) plus its runs; the cluster's is
+the wall time to the last result, the cluster's start and every worker's build included. On a
+shared machine the load average (printed) says how far the wall times can be trusted.
 
     python tools/bench_sweep.py [--samples 500] [--serial-samples N] [--workers 2]
                                 [--json FILE]
@@ -35,20 +36,25 @@ def main(argv=None) -> int:
     study = Study(args.scenario)
     samples = design(study, args.samples, args.seed)
     n_serial = min(args.serial_samples or args.samples, args.samples)
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     for rate in sorted({s["rate"] for s in samples}):
         _bench(study, rate)  # this process's builds, timed apart
     build = time.perf_counter() - t0
     t1 = time.perf_counter()
+    c1 = time.process_time()
     serial_rows = evaluate_chunk(study, samples[:n_serial])
     serial_steady = (time.perf_counter() - t1) / n_serial
+    serial_cpu = (time.process_time() - c1) / n_serial
     serial_total = build + serial_steady * args.samples
     cluster = run_sweep(study, samples, workers=args.workers)
     same = (to_table(_sorted(serial_rows, study)).equals(to_table(cluster.rows))
             if n_serial == args.samples else None)
     out = {"scenario": args.scenario, "samples": args.samples, "controllers": 3,
            "workers": cluster.workers, "cpus": os.cpu_count(),
+           "load_average": [load_before, os.getloadavg()[0]],  # a shared machine's, 1 min
            "serial": {"build_s": build, "per_sample_s": serial_steady,
+                      "cpu_per_sample_s": serial_cpu,
                       "samples_timed": n_serial, "total_s": serial_total,
                       "extrapolated": n_serial < args.samples},
            "cluster": {"total_s": cluster.seconds, "per_sample_s": cluster.seconds

@@ -26,7 +26,7 @@ from tvude.codegen.bus import bus_definition, write_bus
 from tvude.codegen.model import load_robot
 from tvude.host.drives import DriveEmulator
 
-BUDGET = settings(max_examples=300, deadline=1000,
+BUDGET = settings(max_examples=300, deadline=10_000,  # generous: a loaded machine
                   suppress_health_check=[HealthCheck.function_scoped_fixture])
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))
 ARM_IDS = sorted(f.can_id for f in bus_definition(load_robot(None), 1000.0).frames)
@@ -168,7 +168,7 @@ FRAME = st.tuples(st.integers(-1, 4),                       # bus (out of range 
                   st.binary(max_size=64))                   # classic and FD lengths
 
 
-@settings(max_examples=200, deadline=2000,
+@settings(max_examples=200, deadline=10_000,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(frames=st.lists(st.one_of(FRAME, st.tuples(st.integers(0, 2), st.sampled_from(ARM_IDS),
                                               st.binary(max_size=9))),

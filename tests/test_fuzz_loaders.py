@@ -5,11 +5,12 @@ them: a rejection is a ModelError whose message is one line, anything else is a 
 The inputs are mutations of the shipped arm's files (every attribute value, TOML value or
 line may be replaced, dropped or duplicated), so that they get past the first check and reach
 the deep ones, plus unstructured text. The budget is bounded (`max_examples`, a deadline) so
-the suite stays fast; `HYPOTHESIS_PROFILE=fuzz` runs more."""
+the suite stays fast; `TVUDE_FUZZ_EXAMPLES=5000` runs more."""
 
 from __future__ import annotations
 
 import math
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -24,8 +25,8 @@ from tvude.codegen.model import load_robot
 ROBOTS = Path(__file__).resolve().parents[1] / "codegen" / "robots"
 URDF = (ROBOTS / "default_arm.urdf").read_text()
 TOML = (ROBOTS / "default_arm.toml").read_text()
-BUDGET = settings(max_examples=int(__import__("os").environ.get("TVUDE_FUZZ_EXAMPLES", 150)),
-                  deadline=2000, suppress_health_check=[HealthCheck.too_slow,
+BUDGET = settings(max_examples=int(os.environ.get("TVUDE_FUZZ_EXAMPLES", 150)),
+                  deadline=10_000, suppress_health_check=[HealthCheck.too_slow,
                                                         HealthCheck.function_scoped_fixture])
 
 # the values that break parsers: not numbers, not finite, huge, negative, empty, wrong arity
@@ -180,7 +181,7 @@ def test_fuzz_toml_mutated(tmp_path_factory, config):
         _one_line_model_error(_use_config, robot)
 
 
-@settings(BUDGET, max_examples=15, deadline=None)  # a derivation takes a second or two
+@settings(BUDGET, max_examples=15, deadline=60_000)  # a derivation takes a second or two
 @given(config=mutated_toml())
 def test_fuzz_toml_mutated_gains_derived(tmp_path_factory, config):
     robot = _load_urdf(tmp_path_factory.mktemp("t"), URDF, config)

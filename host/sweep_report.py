@@ -154,17 +154,19 @@ def figures(rows, controllers, summ: dict, out: Path) -> list[Path]:
     plt.close(fig)
 
     factors = summ["varied"]
-    fig, axes = plt.subplots(1, len(controllers), figsize=(0.6 * len(factors) * len(controllers)
-                                                             + 3, 3.6), squeeze=False)
-    for ax, c in zip(axes[0], controllers, strict=True):
+    fig, axes = plt.subplots(len(controllers), 1, figsize=(0.5 * len(factors) + 4,
+                                                            2.4 * len(controllers) + 0.8),
+                             squeeze=False)
+    for ax, c in zip(axes[:, 0], controllers, strict=True):
         grid = np.array([[np.nan if summ["sensitivity"][c][m].get(f) is None
                           else summ["sensitivity"][c][m][f] for f in factors]
                          for m in METRICS])
         im = ax.imshow(grid, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
-        ax.set_xticks(range(len(factors)), factors, rotation=60, fontsize=8)
+        last = c == controllers[-1]  # the factors' names under the last panel only
+        ax.set_xticks(range(len(factors)), factors if last else [], rotation=60, fontsize=8)
         ax.set_yticks(range(len(METRICS)), METRICS, fontsize=8)
         ax.set_title(c, fontsize=10)
-    fig.colorbar(im, ax=axes[0].tolist(), label="Spearman ρ")
+    fig.colorbar(im, ax=axes[:, 0].tolist(), label="Spearman ρ")
     fig.suptitle("sensitivity of each metric to each factor", fontsize=10)
     paths.append(out / "sensitivity.png")
     fig.savefig(paths[-1], dpi=110)

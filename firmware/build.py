@@ -29,6 +29,7 @@ from pathlib import Path
 from tvude.codegen import params as prm
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
+from tvude.codegen.mavlink import write_firmware_modules
 from tvude.codegen.model import Robot
 from tvude.codegen.outputs import atomic_folder
 
@@ -193,13 +194,14 @@ def _make(cmd: list[str], log: Path, progress: Progress, what: str) -> None:
 def build_firmware(robot: Robot, params: prm.ControllerParams, board: str, out: str | Path,
                    progress: Progress = _say, jobs: int | None = None,
                    telemetry_decimation: int | None = None, bus=None,
-                   gain_form: str = "diagonal") -> dict[str, Path]:
+                   gain_form: str = "diagonal", stability=None) -> dict[str, Path]:
     """Generate the core and module, freeze the application, build MicroPython for `board`;
     the outputs land in `out` (created; must not exist or be empty). Returns {name: path}.
     Telemetry goes out every `telemetry_decimation` cycles (default: TELEMETRY_DECIMATION of
     the board). `bus`: the joint bus (`codegen.bus.BusDefinition`) whose generated codec is
     frozen in (required: the application needs it); `gain_form` the torque law's (`tvude
-    firmware build` passes both)."""
+    firmware build` passes both); `stability` the settings the PARAM table's stability ceilings
+    are computed for (default: the config's at the params' rate)."""
     if board not in BOARDS:
         raise ModelError(f"board '{board}': choose {', '.join(BOARDS)}")
     port, args, outputs = BOARDS[board]
@@ -212,6 +214,11 @@ def build_firmware(robot: Robot, params: prm.ControllerParams, board: str, out: 
         core = Path(work) / "core"
         generate_core(robot, params, core, extra=install_usermod, footprint=False, bus=bus,
                       gain_form=gain_form)
+        if stability is None:
+            from tvude.codegen.gains import stability_settings
+
+            stability = stability_settings(robot, rate=1.0 / float(params["T"][0]))
+        write_firmware_modules(robot, params, stability, core / "micropython")
         freeze_folder(core, board, telemetry_decimation)
         # one build folder per board and model, reused: files are copied in only where their
         # content changed, so make rebuilds what changed (a new application: the frozen

@@ -13,12 +13,15 @@ from pathlib import Path
 from tvude.codegen.names import fill, micropython_module_names
 
 USERMOD = Path(__file__).parent / "usermod"
+MAVMOD = Path(__file__).parent / "mavmod"   # `tvmav`: the MAVLink framing (CRC, signing)
 FILES = ("modtvude.c", "micropython.mk", "micropython.cmake")
+MAV_FILES = ("modtvmav.c", "micropython.mk", "micropython.cmake")
 
 
 def install_usermod(core_dir: Path) -> None:
-    """Copy the module into ``core_dir/usermod/tvude/`` (the layout MicroPython's
-    USER_C_MODULES expects: one folder per module, two levels below the core)."""
+    """Copy the module into ``core_dir/usermod/tvude/`` and the link's `tvmav` into
+    ``core_dir/usermod/tvmav/`` (the layout MicroPython's USER_C_MODULES expects: one folder
+    per module, two levels below the core)."""
     dest = Path(core_dir) / "usermod" / "tvude"
     dest.mkdir(parents=True, exist_ok=True)
     for name in FILES:
@@ -27,3 +30,7 @@ def install_usermod(core_dir: Path) -> None:
             (dest / name).write_text(text)
         else:
             shutil.copyfile(USERMOD / name, dest / name)
+    mav = Path(core_dir) / "usermod" / "tvmav"
+    mav.mkdir(parents=True, exist_ok=True)
+    for name in MAV_FILES:
+        shutil.copyfile(MAVMOD / name, mav / name)

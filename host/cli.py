@@ -182,7 +182,7 @@ def cmd_firmware_build(args: argparse.Namespace) -> int:
     params = controller_gains(robot, stab)  # safe for this rate and delay
     bus = bus_definition(robot, stab.rate)  # checks the bus load before any build
     outputs = build_firmware(robot, params, args.board, args.out, bus=bus,
-                             gain_form=stab.gain_form)
+                             gain_form=stab.gain_form, stability=stab)
     print(f"wrote {', '.join(str(p) for p in outputs.values())}: {args.board} firmware, "
           f"{robot.name} ({robot.n} joints)")
     return 0

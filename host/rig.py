@@ -29,15 +29,14 @@ from tvude.codegen.errors import ModelError
 
 from .cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from .drives import DriveEmulator
+from .link import ArmLink, ArmState
 
 MAGIC, VERSION = b"TC", 1
 HEADER = struct.Struct("<2sBBBBII")   # magic, version, flags, bus, length, id, cycle
 FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FLAG_CONTROL = 0x01, 0x02, 0x04, 0x10
 SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
 MODES = {"tvude": 0, "ude": 1, "pd": 2}
-ARM, DISARM, RESET, MODE = 1, 2, 3, 4
-TELEMETRY_HEAD = struct.Struct("<2sBBIBBHI4d")
-TELEMETRY_FIELDS = ("q", "qd", "tau", "d_hat", "kappa", "e")
+HEARTBEAT_CYCLES = 250   # the rig's host HEARTBEAT, by cycles (the firmware's bound: 1.5 s)
 CYCLE_TIMEOUT = 2.0   # s of wall clock the firmware has for one cycle
 ARMED_STATE, TRACKING_STATE = 2, 3   # the firmware's states in its telemetry
 ARM_CYCLES = 100      # cycles the firmware has to arm
@@ -73,35 +72,6 @@ def unpack_datagram(raw: bytes) -> Datagram | None:
 
 def control(code: int, cycle: int, data: bytes = b"") -> bytes:
     return pack_datagram(0, code, data, cycle, FLAG_CONTROL)
-
-
-def setpoint_datagram(seq: int, q, qd, qdd) -> bytes:
-    n = len(q)
-    return struct.pack(f"<2sBBI{3 * n}d", b"TS", 1, n, seq & 0xFFFFFFFF, *q, *qd, *qdd)
-
-
-def command_datagram(code: int, arg: int = 0) -> bytes:
-    return struct.pack("<2sBBB", b"TK", 1, code, arg)
-
-
-@dataclass
-class Telemetry:
-    cycle: int
-    state: int
-    reason: int
-    core_status: int
-    stats: tuple[float, float, float, float]  # period_us mean, jitter_us, max_us, overruns
-    values: dict[str, np.ndarray]
-
-
-def unpack_telemetry(raw: bytes, n: int) -> Telemetry | None:
-    if len(raw) != TELEMETRY_HEAD.size + 48 * n or raw[:2] != b"TT" or raw[2] != 1 \
-            or raw[3] != n:
-        return None
-    _, _, _, cycle, state, _, reason, status, *stats = TELEMETRY_HEAD.unpack_from(raw)
-    v = np.frombuffer(raw, dtype="<f8", offset=TELEMETRY_HEAD.size).reshape(6, n)
-    return Telemetry(cycle, state, reason, status, tuple(stats),
-                     {name: v[i] for i, name in enumerate(TELEMETRY_FIELDS)})
 
 
 def _parse_addr(channel: str) -> tuple[str, int]:
@@ -176,7 +146,7 @@ class Rig:
     `start` launches the firmware and waits for its HELLO."""
 
     def __init__(self, defn, db, plant, firmware_cmd: Sequence[str], work: Path | None = None,
-                 port: int = 0):
+                 port: int = 0, key: bytes | None = None):
         self.defn, self.db, self.plant = defn, db, plant
         self.firmware_cmd = list(firmware_cmd)
         self.drives = DriveEmulator(defn, db)
@@ -185,9 +155,18 @@ class Rig:
         except OSError as exc:
             raise ModelError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
                              f"{exc.strerror or exc}") from None
-        self.link = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.link.bind(("127.0.0.1", 0))
         self.link_port = free_port()
+        # the link is signed: a key of this run's own unless given (the firmware reads it
+        # from a key file)
+        import secrets
+
+        self.key = key if key is not None else secrets.token_bytes(32)
+        self._keydir = tempfile.TemporaryDirectory(prefix="tvude-rig-key-")
+        self.key_file = Path(self._keydir.name) / "mavlink.key"
+        self.key_file.write_text(self.key.hex() + "\n")
+        self.key_file.chmod(0o600)
+        self.link = ArmLink(f"udp:127.0.0.1:{self.link_port}", defn.n, self.key,
+                            timeout=CYCLE_TIMEOUT)
         self._work = work
         self.proc: subprocess.Popen | None = None
         self.firmware_addr = None
@@ -200,7 +179,7 @@ class Rig:
         self._log = tempfile.TemporaryFile() if self._work is None else open(
             Path(self._work) / "firmware.log", "w+b")
         cmd = self.firmware_cmd + ["--rig", f"127.0.0.1:{self.hub.port}", "--link",
-                                   str(self.link_port)]
+                                   str(self.link_port), "--key-file", str(self.key_file)]
         try:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL)
@@ -248,8 +227,9 @@ class Rig:
             return None
         return dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
 
-    def command(self, code: int, arg: int = 0) -> None:
-        self.link.sendto(command_datagram(code, arg), ("127.0.0.1", self.link_port))
+    def command(self, name: str, arg: float = 0) -> None:
+        """A signed COMMAND_LONG (ArmLink.COMMANDS), applied in the next cycle."""
+        self.link.send_command(name, arg)
 
     def close(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -261,6 +241,7 @@ class Rig:
                 self.proc.wait()
         self.hub.close()
         self.link.close()
+        self._keydir.cleanup()
         if hasattr(self, "_log"):
             self._log.close()
 
@@ -271,12 +252,13 @@ class Rig:
         self.close()
 
     # -- one cycle ---------------------------------------------------------------------------
-    def step(self, t: float, q_des, qd_des, qdd_des, q_meas, qd_meas) -> Telemetry:
+    def step(self, t: float, q_des, qd_des, qdd_des, q_meas, qd_meas) -> ArmState:
         """Cycle k = self.cycle: setpoint, feedback, SYNC; wait for DONE; the drives' torques
         are then in self.drives.tau (not yet applied to the plant)."""
         k = self.cycle
-        self.link.sendto(setpoint_datagram(k, q_des, qd_des, qdd_des),
-                         ("127.0.0.1", self.link_port))
+        if k % HEARTBEAT_CYCLES == 0:
+            self.link.heartbeat(force=True)
+        self.link.send_setpoint(k, t, q_des, qd_des, qdd_des)
         for bus, can_id, data in self.drives.feedback(k, q_meas, qd_meas):
             self.hub.frame(bus, can_id, data, k)
         if self.on_cycle is not None:
@@ -302,23 +284,12 @@ class Rig:
             self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client", d.bus,
                                  d.can_id, d.data))
             self.drives.receive(d.bus, d.can_id, d.data)
-        telemetry = self._telemetry(k)
+        try:
+            state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
+        except ModelError:
+            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
         self.cycle += 1
-        return telemetry
-
-    def _telemetry(self, k: int) -> Telemetry:
-        n = self.defn.n
-        end = time.monotonic() + CYCLE_TIMEOUT
-        while True:
-            ready, _, _ = select.select([self.link], [], [], max(0.0, end - time.monotonic()))
-            if not ready:
-                raise ModelError(f"the firmware sent no telemetry in cycle {k}")
-            raw, _ = self.link.recvfrom(65536)
-            tm = unpack_telemetry(raw, n)
-            if tm is None:
-                self.telemetry_bad += 1
-            elif tm.cycle == k:
-                return tm
+        return state
 
     # -- a whole run -------------------------------------------------------------------------
     def run(self, controller: str, setpoints: Setpoints, events: list[Event] | None = None,
@@ -354,13 +325,13 @@ class Rig:
                 if k >= ARM_CYCLES:
                     raise ModelError(f"the firmware did not arm within {ARM_CYCLES} cycles "
                                      f"(state {state[k - 1]}, reason {reason:#x})")
-                self.command(MODE, MODES[controller])
-                self.command(ARM)
+                self.command("controller", MODES[controller])
+                self.command("arm")
             tm = self.step(plant.time, setpoints.q[k], setpoints.qd[k], setpoints.qdd[k],
                            row[i_q * n:(i_q + 1) * n], row[i_qd * n:(i_qd + 1) * n])
             for name in ("e", "d_hat", "kappa", "tau"):
-                ctl[name][k] = tm.values[name]
-            ctl["q_fw"][k], ctl["qd_fw"][k] = tm.values["q"], tm.values["qd"]
+                ctl[name][k] = getattr(tm, name)
+            ctl["q_fw"][k], ctl["qd_fw"][k] = tm.q, tm.qd
             status[k], state[k], reason = tm.core_status, tm.state, tm.reason
             armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
             ctl["tau_drive"][k] = self.drives.apply(T)

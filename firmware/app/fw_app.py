@@ -23,17 +23,26 @@ from array import array
 from time import ticks_diff, ticks_us
 
 import micropython
+import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
-from fw_control import BAD_INPUT, BAD_OUTPUT, NATIVE, SAFE, Control, all_finite
+from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control, all_finite
 from fw_drives import Drives
-from fw_link import BAD, COMMAND, SEQ_MASK, SETPOINT, Link
+from fw_link import (
+    BAD,
+    COMMAND,
+    HEARTBEAT,
+    NONE,
+    PARAM_LIST,
+    PARAM_READ,
+    PARAM_SET,
+    SEQ_MASK,
+    SETPOINT,
+    Link,
+    tvmav,
+)
 from fw_states import (
     ARMED,
     BOOT,
-    CMD_ARM,
-    CMD_DISARM,
-    CMD_MODE,
-    CMD_RESET,
     EV_BAD_FRAME,
     EV_BAD_LINK,
     EV_OVERRUN,
@@ -45,18 +54,55 @@ from fw_states import (
     R_DRIVE_FAULT,
     R_FEEDBACK_LOST,
     R_FEEDBACK_TIMEOUT,
+    R_HOST_LOST,
+    R_LIMIT,
     R_NONFINITE,
     R_SETPOINT_TIMEOUT,
     R_STOP,
+    R_SUPERVISOR,
     TRACKING,
 )
 from fw_stats import Stats
 from micropython import const
+from tvude_mav import (
+    ARM_CMD_COMPLIANT,
+    ARM_CMD_HOLD,
+    ARM_CMD_RESET,
+    ARM_CMD_SET_CONTROLLER,
+    ARM_SETPOINT_Q_DES,
+    ARM_SETPOINT_QD_DES,
+    ARM_SETPOINT_QDD_DES,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_SEVERITY_WARNING,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_CRITICAL,
+    MAV_STATE_STANDBY,
+    PARAM_REQUEST_READ_PARAM_ID,
+    PARAM_SET_PARAM_ID,
+    PARAM_SET_PARAM_VALUE,
+)
 
 SETPOINT_MS = const(5)
 FEEDBACK_MS = const(3)
 FEEDBACK_LOST_MS = const(50)
+HOST_LOST_MS = const(1500)   # no host HEARTBEAT this long while ARMED/TRACKING: HOLD
 AGE_CAP = const(1 << 20)
+FIFO = const(32)             # setpoints buffered (one consumed a cycle)
+PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
+C_D = const(100)             # ord("d")
+C_F = const(102)             # ord("f")
+# STATUSTEXTs (severity WARNING) of a refused PARAM_SET; constants: nothing is formatted
+T_UNKNOWN = b"PARAM_SET refused: unknown id"
+T_RANGE = b"PARAM_SET refused: out of range"
+T_BOUND = b"PARAM_SET refused: above the stability bound"
+T_LIVE = b"PARAM_SET refused: not live, IDLE only"
+T_CORE = b"PARAM_SET refused by the core's check"
+T_COMPLIANT = b"PARAM_SET refused: compliant reaction on"
 
 
 def cycles(ms, least):
@@ -67,6 +113,7 @@ def cycles(ms, least):
 SETPOINT_CYCLES = cycles(SETPOINT_MS, 3)
 FEEDBACK_CYCLES = cycles(FEEDBACK_MS, 2)
 FEEDBACK_LOST_CYCLES = cycles(FEEDBACK_LOST_MS, 10)
+HOST_LOST_CYCLES = cycles(HOST_LOST_MS, 10)
 
 
 class App:
@@ -74,7 +121,7 @@ class App:
         self.hw = hw
         n = N
         self.n = n
-        self.link = Link(n)
+        self.link = Link(n, getattr(hw, "key", None), getattr(hw, "timestamp", None))
         self.q = self.link.q
         self.qd = self.link.qd
         self.tau = self.link.tau
@@ -90,12 +137,35 @@ class App:
         self.qdd_des = mv[2 * n:3 * n]
         self.hold = memoryview(array("d", [0.0] * n))   # the position held in ARMED and HOLD
         self.zero = self.control.zero
+        # the setpoint stream's FIFO: FIFO slots of 3n doubles, their sequence numbers
+        self.ring = array("d", [0.0] * (FIFO * 3 * n))
+        rv = memoryview(self.ring)
+        self.slots = tuple(rv[i * 3 * n:(i + 1) * 3 * n] for i in range(FIFO))
+        self.slot_q = tuple(rv[i * 3 * n:i * 3 * n + n] for i in range(FIFO))
+        self.slot_seq = [0] * FIFO
+        self.head = 0
+        self.queued = 0
+        # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
+        # before the compliant reaction
+        self.params = array("d", [0.0] * prm.COUNT)
+        self.control.get_params(self.params)
+        self.cand = array("d", self.params)
+        self.saved = array("d", self.params)
+        pv = memoryview(self.params)
+        self.p_kappa = pv[prm.KAPPA_AT:prm.KAPPA_AT + n]
+        self.p_kappa_max = pv[prm.KAPPA_MAX_AT:prm.KAPPA_MAX_AT + n]
+        self.p_lam = pv[prm.LAM_AT:prm.LAM_AT + n]
+        self.p_kp = pv[prm.KP_AT:prm.KP_AT + n]
+        self.compliant = False
+        self.listing = prm.COUNT      # the next PARAM_VALUE of a list (COUNT: none)
+        self.controller = 0
         self.state = BOOT
         self.reason = 0
         self.events = 0
         self.cycle = 0
         self.sp_age = AGE_CAP
         self.fb_age = AGE_CAP
+        self.host_age = AGE_CAP
         self.have_setpoint = False
         self.seq = 0
         # the heap is locked in the loop when nothing in it allocates: the C core, and a
@@ -109,46 +179,159 @@ class App:
         link = self.link
         hw = self.hw
         while True:
-            nbytes = hw.link_recv(link.rxb)
-            if not nbytes:
+            kind = link.next(hw)
+            if kind == NONE:
                 return
-            kind = link.parse(nbytes)
             if kind == SETPOINT:
-                if not all_finite(link.rx_setpoint):
-                    self._fault(R_NONFINITE)
-                    continue
-                self.sp[:] = link.rx_setpoint
-                self.seq = link.seq
-                self.sp_age = 0
-                self.have_setpoint = True
+                self._push_setpoint()
+            elif kind == HEARTBEAT:
+                self.host_age = 0
             elif kind == COMMAND:
-                self._command(link.code, link.arg)
+                cmd = link.command()
+                link.ack(cmd, self._command(cmd, link.command_arg()))
+            elif kind == PARAM_SET:
+                self._param_set()
+            elif kind == PARAM_READ:
+                i = link.read_index()
+                if i < 0:
+                    i = tvmav.find(prm.IDS, link.pay, PARAM_REQUEST_READ_PARAM_ID)
+                if 0 <= i < prm.COUNT:
+                    link.param_value(prm.IDS, self.params, i, prm.COUNT)
+            elif kind == PARAM_LIST:
+                self.listing = 0
             elif kind == BAD:
                 self.events |= EV_BAD_LINK
 
+    def _push_setpoint(self):
+        n = self.n
+        if self.queued >= FIFO:
+            self.link.bad += 1           # the host is too far ahead: this one is dropped
+            self.events |= EV_BAD_LINK
+            return
+        i = (self.head + self.queued) % FIFO
+        at = i * 3 * n
+        pay = self.link.pay
+        tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, at, n, C_D)
+        tvmav.getf(pay, ARM_SETPOINT_QD_DES, self.ring, at + n, n, C_D)
+        tvmav.getf(pay, ARM_SETPOINT_QDD_DES, self.ring, at + 2 * n, n, C_D)
+        if not all_finite(self.slots[i]):
+            self._fault(R_NONFINITE)
+            return
+        self.slot_seq[i] = self.link.setpoint_seq()
+        self.queued += 1
+
+    def _take_setpoint(self):
+        """One setpoint a cycle from the FIFO (in every state: HOLD drains it unused)."""
+        if not self.queued:
+            return
+        i = self.head
+        if self.state == TRACKING or self.state == ARMED:
+            if tvmav.outside(self.slot_q[i], prm.Q_MIN, prm.Q_MAX) >= 0:
+                self._hold(R_LIMIT)      # a setpoint beyond a joint limit is not applied
+        self.sp[:] = self.slots[i]
+        self.seq = self.slot_seq[i]
+        self.head = (i + 1) % FIFO
+        self.queued -= 1
+        self.sp_age = 0
+        self.have_setpoint = True
+
+    def _flush_setpoints(self):
+        self.head = 0
+        self.queued = 0
+
     def _command(self, code, arg):
+        """A COMMAND_LONG: its MAV_RESULT."""
         s = self.state
-        if code == CMD_ARM:
-            if (s == IDLE or s == HOLD) and self.fb_age < FEEDBACK_CYCLES \
-                    and not self.drives.faults:
-                self.hold[:] = self.q
-                self.have_setpoint = False
-                self.reason = 0
-                self._enter(ARMED)
-        elif code == CMD_DISARM:
-            if s == ARMED or s == TRACKING or s == HOLD:
-                self.reason = 0
-                self._enter(IDLE)
-        elif code == CMD_RESET:
-            if s == FAULT or s == HOLD:
+        if code == MAV_CMD_COMPONENT_ARM_DISARM:
+            if arg == 1:
+                if (s == IDLE or s == HOLD or s == ARMED) and self.fb_age < FEEDBACK_CYCLES \
+                        and not self.drives.faults:
+                    self.hold[:] = self.q
+                    self.have_setpoint = False
+                    self._flush_setpoints()
+                    self.reason = 0
+                    self._enter(ARMED)
+                    return MAV_RESULT_ACCEPTED
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            if arg == 0:
+                if s == ARMED or s == TRACKING or s == HOLD:
+                    self.reason = 0
+                    self._flush_setpoints()
+                    self._enter(IDLE)
+                return MAV_RESULT_ACCEPTED if self.state == IDLE \
+                    else MAV_RESULT_TEMPORARILY_REJECTED
+            return MAV_RESULT_DENIED
+        if code == ARM_CMD_RESET:
+            if s == FAULT or s == HOLD or s == IDLE:
                 self.control.reset()
                 self.drives.clear_faults()
                 self.reason = 0
                 self.have_setpoint = False
+                self._flush_setpoints()
                 self._enter(IDLE)
-        elif code == CMD_MODE:
-            if s == IDLE or s == ARMED or s == HOLD:
-                self.control.set_mode(arg)
+                return MAV_RESULT_ACCEPTED
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        if code == ARM_CMD_SET_CONTROLLER:
+            if arg < 0 or arg >= len(MODES):
+                return MAV_RESULT_DENIED
+            if s == IDLE or s == ARMED or s == HOLD or s == BOOT:
+                self.control.set_mode(MODES[arg])
+                self.controller = arg
+                return MAV_RESULT_ACCEPTED
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        if code == ARM_CMD_HOLD:
+            if s == ARMED or s == TRACKING:
+                self._hold(R_SUPERVISOR)
+            return MAV_RESULT_ACCEPTED if self.state == HOLD else \
+                MAV_RESULT_TEMPORARILY_REJECTED
+        if code == ARM_CMD_COMPLIANT:
+            if arg != 0 and arg != 1:
+                return MAV_RESULT_DENIED
+            self._set_compliant(arg == 1)
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    def _set_compliant(self, on):
+        """The compliant reaction: κ pinned to κ_min (κ_max = κ, λ = 0), PD's K_p = 0: the
+        model's feedforward and damping only. Off: the gains from before."""
+        if on == self.compliant:
+            return
+        if on:
+            self.saved[:] = self.params
+            self.p_kappa_max[:] = self.p_kappa
+            self.p_lam[:] = self.zero
+            self.p_kp[:] = self.zero
+        else:
+            self.params[:] = self.saved
+        self.compliant = on
+        self.control.set_params(self.params)
+
+    def _param_set(self):
+        link = self.link
+        i = tvmav.find(prm.IDS, link.pay, PARAM_SET_PARAM_ID)
+        if i < 0:
+            link.statustext(MAV_SEVERITY_WARNING, T_UNKNOWN)
+            return
+        cand = self.cand
+        cand[:] = self.params
+        tvmav.getf(link.pay, PARAM_SET_PARAM_VALUE, cand, i, 1, C_F)
+        why = None
+        if not prm.LIVE[i] and self.state != IDLE and self.state != BOOT:
+            why = T_LIVE
+        elif not tvmav.within(cand, i, prm.LOW, prm.HIGH):
+            why = T_RANGE
+        elif not tvmav.within(cand, i, prm.LOW, prm.CEILING):
+            why = T_BOUND
+        elif self.compliant:
+            why = T_COMPLIANT
+        elif self.control.set_params(cand) != 0:
+            why = T_CORE
+        if why is None:
+            self.params[:] = cand
+        # accepted: the value now; refused: the old one, and why
+        link.param_value(prm.IDS, self.params, i, prm.COUNT)
+        if why is not None:
+            link.statustext(MAV_SEVERITY_WARNING, why)
 
     # --- the state machine ---------------------------------------------------------
     def _enter(self, state):
@@ -177,6 +360,8 @@ class App:
             self.fb_age += 1
         if self.sp_age < AGE_CAP:
             self.sp_age += 1
+        if self.host_age < AGE_CAP:
+            self.host_age += 1
 
     def _supervise(self):
         d = self.drives
@@ -189,6 +374,12 @@ class App:
         if d.faults:
             self._fault(R_DRIVE_FAULT)
         s = self.state
+        if (s == ARMED or s == TRACKING) and self.host_age >= HOST_LOST_CYCLES:
+            self._hold(R_HOST_LOST)
+            s = HOLD
+        if (s == ARMED or s == TRACKING) and tvmav.outside(self.q, prm.Q_MIN, prm.Q_MAX) >= 0:
+            self._hold(R_LIMIT)          # the measured position beyond a joint limit
+            s = HOLD
         if s == BOOT:
             self._enter(IDLE)
         elif s == ARMED:
@@ -222,6 +413,13 @@ class App:
         if status & (SAFE | BAD_INPUT | BAD_OUTPUT):
             self._fault(R_NONFINITE)  # the core already gave its safe torques
 
+    def _heartbeat(self):
+        s = self.state
+        armed = s == ARMED or s == TRACKING or s == HOLD
+        status = MAV_STATE_ACTIVE if armed else (MAV_STATE_CRITICAL if s == FAULT
+                                                 else MAV_STATE_STANDBY)
+        self.link.heartbeat(s, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, status)
+
     # --- one cycle -------------------------------------------------------------------
     def cycle_once(self):
         """One control cycle after the tick (the frames of the cycle already dispatched)."""
@@ -229,19 +427,28 @@ class App:
         self.drives.take()
         self._ages()
         self._drain_link()
+        self._take_setpoint()
         self._supervise()
         self._torques()
         k = self.hw.k                    # the tick's number (the rig's cycle k)
         self.drives.send_torques(self.tau, k & 0xFF)
+        link = self.link
         if self.cycle % TELEMETRY_DECIMATION == 0:
-            self.control.diagnostics()
-            link = self.link
-            link.d_hat[:] = self.control.d_hat
-            link.kappa[:] = self.control.kappa
-            link.e[:] = self.control.e
-            link.pack_telemetry(k & SEQ_MASK, self.state, self.reason | self.events,
-                                self.control.status, self.stats)
-            self.hw.link_send(link.txb)
+            c = self.control
+            c.diagnostics()
+            d = self.drives
+            link.telemetry(k & SEQ_MASK, PERIOD_US, self.seq, self.queued, self.state,
+                           self.controller, self.reason | self.events, c.status, self.stats,
+                           d.faults, d.fault_joints, c.e, c.d_hat, c.kappa)
+        if self.cycle % RATE_HZ == 0:
+            self._heartbeat()
+        if self.listing < prm.COUNT:
+            for _ in range(PARAMS_PER_CYCLE):
+                link.param_value(prm.IDS, self.params, self.listing, prm.COUNT)
+                self.listing += 1
+                if self.listing >= prm.COUNT:
+                    break
+        link.flush(self.hw)
         self.hw.cycle_done()
         self.stats.done(ticks_diff(ticks_us(), t0))
         self.drives.new_cycle()
@@ -308,6 +515,9 @@ class App:
         return (f"tvude-fw: cycles={self.cycle} state={self.state} reason=0x{self.reason:x} "
                 f"unknown_frames={d.unknown} malformed_frames={d.malformed} "
                 f"bad_bus_datagrams={self.hw.bad_datagrams} bad_link={self.link.bad} "
+                f"rejected_unsigned={self.link.rejected_unsigned} "
+                f"rejected_signature={self.link.rejected_signature} "
+                f"rejected_replay={self.link.rejected_replay} "
                 f"native={int(NATIVE)} heap_locked={int(self.lock)} allocated={self.allocated} "
                 f"max_exec_us={st.max_exec} overruns={st.overruns}")
 

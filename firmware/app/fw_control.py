@@ -72,6 +72,18 @@ class Control:
         self.ctl.set_mode(mode)
         return True
 
+    def get_params(self, out):
+        """The core's flat parameter vector into `out` (array('d'))."""
+        if NATIVE:
+            self.ctl.get_params(out)
+        else:
+            for i in range(len(out)):
+                out[i] = self.ctl.params[i]
+
+    def set_params(self, p):
+        """Apply a flat parameter vector (between steps): 0, or -(1 + index of a bad one)."""
+        return self.ctl.set_params(p)
+
     def reset(self):
         self.ctl.reset()
         self.status = 0

@@ -17,15 +17,12 @@ R_NONFINITE = const(0x08)          # NaN/Inf in a setpoint, or the core flagged 
 R_STOP = const(0x10)               # a STOP frame on a bus
 R_FEEDBACK_LOST = const(0x20)      # feedback missing for the longer FAULT bound while in HOLD
 R_ALLOC = const(0x40)              # the loop tried to allocate (heap locked): a firmware bug
+R_HOST_LOST = const(0x80)          # no host HEARTBEAT within HOST_LOST_MS (ARMED/TRACKING)
 # what happened this cycle (not latched): the high byte
 EV_BAD_FRAME = const(0x100)        # a malformed bus datagram was dropped
 EV_UNKNOWN_FRAME = const(0x200)    # a frame that is not this arm's was ignored
 EV_BAD_LINK = const(0x400)         # a malformed host-link datagram was dropped
 EV_OVERRUN = const(0x800)          # a tick was missed
+R_LIMIT = const(0x1000)            # the firmware's joint-limit guard acted (latched)
+R_SUPERVISOR = const(0x2000)       # the host's supervisor asked for HOLD (latched)
 EV_LATCH_MASK = const(0xFF)
-
-# host-link commands (RIG_CONTRACT §4)
-CMD_ARM = const(1)
-CMD_DISARM = const(2)
-CMD_RESET = const(3)
-CMD_MODE = const(4)

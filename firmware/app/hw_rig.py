@@ -2,8 +2,11 @@
 datagrams through the rig's hub on loopback, its SYNC datagram as the tick, DONE after the
 commands; the host link on its own UDP port.
 
-    micropython -m main --rig 127.0.0.1:PORT_BUS --link PORT
+    micropython -m main --rig 127.0.0.1:PORT_BUS --link PORT [--key-file FILE]
 
+The link's signing key: FILE (64 hex characters, docs/link.md); without it the firmware signs
+nothing and refuses every message that must be signed. Its first signing timestamp is the
+clock's (MAVLink's 10 us units since 2015-01-01).
 Datagrams are read with tvude.recv_once into preallocated buffers, one datagram at a time
 (without the C module, with recv: it allocates, as the portable step does anyway).
 The host link's peer (where telemetry goes) is the sender of the first link datagram: learnt
@@ -26,6 +29,14 @@ except ImportError:     # an interpreter without the C module (the portable step
         buf[0:len(data)] = data
         return len(data)
 
+try:
+    from tvmav import send_n
+except ImportError:
+    def send_n(sock, buf, n):
+        return sock.send(memoryview(buf)[:n])
+
+MAVLINK_EPOCH = const(1420070400)   # 2015-01-01 in unix seconds
+
 HEADER = const(14)
 MAX_DATA = const(64)
 VERSION = const(1)
@@ -45,8 +56,9 @@ def _addr(host, port):
 
 
 def parse_argv(argv):
-    """(hub host, hub port, link port) from `--rig HOST:PORT --link PORT`."""
-    rig = link = None
+    """(hub host, hub port, link port, key file or None) from `--rig HOST:PORT --link PORT
+    [--key-file FILE]`."""
+    rig = link = key = None
     i = 0
     while i < len(argv):
         if argv[i] == "--rig" and i + 1 < len(argv):
@@ -55,16 +67,41 @@ def parse_argv(argv):
         elif argv[i] == "--link" and i + 1 < len(argv):
             link = int(argv[i + 1])
             i += 1
+        elif argv[i] == "--key-file" and i + 1 < len(argv):
+            key = argv[i + 1]
+            i += 1
         i += 1
     if rig is None or link is None:
-        raise SystemExit("usage: micropython -m main --rig HOST:PORT --link PORT")
+        raise SystemExit("usage: micropython -m main --rig HOST:PORT --link PORT "
+                         "[--key-file FILE]")
     host, port = rig.rsplit(":", 1)
-    return host, int(port), link
+    return host, int(port), link, key
+
+
+def read_key(path):
+    """The 32-byte key of a key file (64 hex characters, a trailing newline allowed)."""
+    import binascii
+
+    with open(path) as f:
+        text = f.read().strip()
+    if len(text) != 64:
+        raise SystemExit("tvude-fw: key file " + path + ": expected 64 hex characters")
+    return binascii.unhexlify(text)
+
+
+def clock_timestamp():
+    """Now as a MAVLink signing timestamp, 6 bytes little-endian."""
+    import time
+
+    t = int((time.time() - MAVLINK_EPOCH) * 100000)
+    return bytes((t >> (8 * i)) & 0xFF for i in range(6))
 
 
 class Hardware:
-    def __init__(self, hub_host, hub_port, link_port, period_us):
+    def __init__(self, hub_host, hub_port, link_port, period_us, key_file=None):
         self.period_us = period_us
+        self.key = read_key(key_file) if key_file else None
+        self.timestamp = clock_timestamp()
         self.bus = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.bus.bind(_addr("127.0.0.1", 0))
         self.bus.connect(_addr(hub_host, hub_port))
@@ -147,7 +184,7 @@ class Hardware:
         if self.peer is not None:
             return
         try:
-            data, addr = self.link.recvfrom(HEADER + 8 * 64)
+            data, addr = self.link.recvfrom(1024)
         except OSError:
             return
         self.peer = addr
@@ -168,9 +205,10 @@ class Hardware:
         got = recv_once(self.link, buf)
         return got if got else 0
 
-    def link_send(self, buf):
+    def link_send(self, buf, n):
+        """buf[0:n] as one datagram to the host."""
         if self.peer is not None:
-            self.link.send(buf)
+            send_n(self.link, buf, n)
 
     def can_send(self, bus, can_id, data):
         n = len(data)

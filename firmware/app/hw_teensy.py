@@ -18,12 +18,29 @@ from time import ticks_us
 import machine
 from machine import CAN
 from micropython import const
+from tvmav import send_n
 from tvude import recv_once
 from tvude_bus import N_BUSES
 
 BITRATE = const(1_000_000)
 LINK_PORT = const(14560)
 TELEMETRY_PORT = const(14561)
+
+
+KEY_FILE = "mavlink.key"   # on the board's filesystem (docs/link.md)
+
+
+def _key():
+    """The link's signing key from KEY_FILE (64 hex characters), or None: then the firmware
+    refuses every message that must be signed."""
+    import binascii
+
+    try:
+        with open(KEY_FILE) as f:
+            text = f.read().strip()
+        return binascii.unhexlify(text) if len(text) == 64 else None
+    except (OSError, ValueError):
+        return None
 
 
 class Hardware:
@@ -46,6 +63,8 @@ class Hardware:
         self.link.setblocking(False)
         self.link.connect(socket.getaddrinfo(host, TELEMETRY_PORT)[0][-1])
         self.peer = host
+        self.key = _key()
+        self.timestamp = bytes(6)   # no clock: the first accepted host message sets it
         self.ticks = array("i", [0])
         self.seen = 0
         self.k = 0                        # the tick's number, missed ticks included
@@ -81,11 +100,8 @@ class Hardware:
         got = recv_once(self.link, buf)
         return got if got else 0
 
-    def link_send(self, buf):
-        try:
-            self.link.send(buf)
-        except OSError:
-            pass
+    def link_send(self, buf, n):
+        send_n(self.link, buf, n)      # a full lwIP queue: the datagram is dropped
 
     def can_send(self, bus, can_id, data):
         if self.cans[bus].send(can_id, data) is None:

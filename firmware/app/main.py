@@ -1,7 +1,7 @@
 """The tvude firmware: picks the hardware layer for the board and runs the control loop.
 
 Teensy 4.1: runs at boot (frozen main.py). Unix (the rig):
-    micropython -m main --rig 127.0.0.1:PORT_BUS --link PORT
+    micropython -m main --rig 127.0.0.1:PORT_BUS --link PORT [--key-file FILE]
 """
 
 import sys
@@ -17,8 +17,8 @@ def main():
     else:
         from hw_rig import Hardware, parse_argv
 
-        host, port, link = parse_argv(sys.argv)
-        hw = Hardware(host, port, link, PERIOD_US)
+        host, port, link, key_file = parse_argv(sys.argv)
+        hw = Hardware(host, port, link, PERIOD_US, key_file)
     from fw_app import App
 
     app = App(hw)

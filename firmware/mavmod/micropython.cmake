@@ -1,0 +1,5 @@
+# MicroPython user C module `tvmav` (CMake-based ports)
+add_library(usermod_tvmav INTERFACE)
+target_sources(usermod_tvmav INTERFACE ${CMAKE_CURRENT_LIST_DIR}/modtvmav.c)
+target_include_directories(usermod_tvmav INTERFACE ${CMAKE_CURRENT_LIST_DIR})
+target_link_libraries(usermod INTERFACE usermod_tvmav)

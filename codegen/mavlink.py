@@ -181,6 +181,13 @@ def stability_ceilings(robot, params, settings) -> dict[str, tuple[float, ...]]:
     return {c.gain: tuple(float(v) for v in c.safe) for c in report.checks}
 
 
+def _float32_up(x: float) -> float:
+    """The smallest float32 ≥ x: PARAM_SET carries float32, so a gain at its bound arrives
+    rounded to one (at most one float32 ulp, 6e-8 relative, above the margin's bound)."""
+    f = np.float32(x)
+    return float(f if float(f) >= x else np.nextafter(f, np.float32(np.inf)))
+
+
 def _floats(values) -> str:
     # infinities as float("inf"): a frozen float constant must fit a float32 too (mpy-tool)
     return "array('d', [" + ", ".join(repr(float(v)) if math.isfinite(v) else
@@ -197,7 +204,8 @@ def render_param_module(robot, params, settings) -> str:
     ceilings = []
     for e in entries:
         c = ceil.get(e["name"])
-        ceilings.append(min(e["high"], c[e["joint"]]) if c is not None else e["high"])
+        ceilings.append(min(e["high"], _float32_up(c[e["joint"]])) if c is not None
+                        else e["high"])
     ids = b"".join(e["id"].encode().ljust(16, b"\0") for e in entries)
     from .params import layout
 

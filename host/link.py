@@ -377,14 +377,18 @@ class ArmLink:
         self._wait(lambda: id in self.params, f"PARAM_REQUEST_READ {id}")
         return self.params[id]
 
+    def send_param_set(self, id: str, value: float) -> None:
+        """PARAM_SET, not waiting for its echo (the lockstep rig)."""
+        self._send(self.mav.MAVLink_param_set_message(
+            FIRMWARE_SYSID, FIRMWARE_COMPID, id.encode(), float(value),
+            self.mav.MAV_PARAM_TYPE_REAL32))
+
     def param_set(self, id: str, value: float) -> tuple[bool, float]:
         """PARAM_SET: (accepted, the value now). A refusal echoes the old value (and the
         firmware's STATUSTEXT says why: in self.statustexts)."""
         self.params.pop(id, None)
         said = len(self.statustexts)
-        self._send(self.mav.MAVLink_param_set_message(
-            FIRMWARE_SYSID, FIRMWARE_COMPID, id.encode(), float(value),
-            self.mav.MAV_PARAM_TYPE_REAL32))
+        self.send_param_set(id, value)
         self._wait(lambda: id in self.params, f"PARAM_SET {id}")
         self._pump(0.0)    # its STATUSTEXT, if refused, follows in the same datagram
         now = self.params[id]

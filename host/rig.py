@@ -291,12 +291,22 @@ class Rig:
         self.cycle += 1
         return state
 
+    def _check_gains(self, gains: dict[str, float]) -> None:
+        for pid, value in gains.items():
+            now = self.link.params.get(pid)
+            if now is None or np.float32(now) != np.float32(value):
+                why = "; ".join(t for _, t in self.link.statustexts[-3:]) or "no echo"
+                raise ModelError(f"the firmware did not take {pid} = {value:g} (it has "
+                                 f"{now}): {why}")
+
     # -- a whole run -------------------------------------------------------------------------
     def run(self, controller: str, setpoints: Setpoints, events: list[Event] | None = None,
-            progress: Callable[[float], None] | None = None) -> Run:
+            progress: Callable[[float], None] | None = None,
+            gains: dict[str, float] | None = None) -> Run:
         """A closed-loop run over the setpoints, as `cosim.simulate` returns it: plant signals
         from the FMU, the controller's from the firmware's telemetry (S and sat, which the
-        telemetry does not carry, are NaN)."""
+        telemetry does not carry, are NaN). `gains`: {MAVLink param id: value} set by
+        PARAM_SET in the first cycle, before the firmware arms (each echo checked)."""
         plant, n = self.plant, self.defn.n
         K = len(setpoints.t)
         T = 1.0 / self.defn.rate
@@ -320,6 +330,10 @@ class Rig:
                 next_event += 1
             row = np.concatenate([plant.get(name) for name in PLANT_SIGNALS])
             plant_log[k] = row
+            if k == 0 and gains:
+                for pid, value in gains.items():
+                    self.link.params.pop(pid, None)
+                    self.link.send_param_set(pid, value)
             if not armed:
                 # MODE and ARM until the firmware says it is armed: it may want feedback first
                 if k >= ARM_CYCLES:
@@ -333,6 +347,8 @@ class Rig:
                 ctl[name][k] = getattr(tm, name)
             ctl["q_fw"][k], ctl["qd_fw"][k] = tm.q, tm.qd
             status[k], state[k], reason = tm.core_status, tm.state, tm.reason
+            if k == 0 and gains:
+                self._check_gains(gains)
             armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
             ctl["tau_drive"][k] = self.drives.apply(T)
             plant.set_torque(self.drives.tau)
@@ -370,11 +386,30 @@ def firmware_command(spec: str | Sequence[str]) -> list[str]:
     return cmd
 
 
+def gain_changes(bench, controller: str) -> dict[str, float]:
+    """{MAVLink id: value} of the parameters the controller runs with that differ from the
+    bench's own (those the firmware is built with): UDE's κ = κ_max, as float32."""
+    from tvude.codegen.mavlink import param_entries
+
+    want = param_entries(bench.robot, bench.params_for(controller))
+    have = param_entries(bench.robot, bench.params)
+    return {w["id"]: _float32_down(w["value"]) for w, h in zip(want, have, strict=True)
+            if w["value"] != h["value"]}
+
+
+def _float32_down(x: float) -> float:
+    """PARAM_SET carries float32: x rounded down to one, so that a gain at a bound (UDE's
+    κ = κ_max, which the core checks κ ≤ κ_max against) stays within it."""
+    f = np.float32(x)
+    return float(f if float(f) <= x else np.nextafter(f, np.float32(-np.inf)))
+
+
 def run_sil(bench, scenario: str, controller: str, firmware_cmd: Sequence[str],
             progress: Callable[[str, float], None] | None = None, port: int = 0) -> Run:
     """`experiments.run_one` through the rig: the same plan, plant (its measurement delay
     included) and events, the firmware as the controller, with the gains it was built with
-    (the bench's, when both come from the same config and rate); returns the same `Run`
+    (the bench's, when both come from the same config and rate) and, by PARAM_SET, those
+    the controller's run differs in (UDE at κ_max, `Bench.params_for`); returns the same `Run`
     (settle dropped), so the metrics are the same.
     `port`: the rig's bus on 127.0.0.1 (0: any free port), where python-can attaches."""
     import cantools
@@ -395,6 +430,6 @@ def run_sil(bench, scenario: str, controller: str, firmware_cmd: Sequence[str],
             plant.set_input("payload_attached", scenario != "free" and s.payload > 0)
             report = (lambda f: progress(f"{scenario}/{controller} sil", f)) if progress \
                 else None
-            run = rig.run(controller, sp, events, report)
+            run = rig.run(controller, sp, events, report, gains=gain_changes(bench, controller))
             run.meta["firmware"] = rig.finish()   # its exit summary: allocation, counters
     return _drop_settle(run, settle_steps, s.settle)

@@ -8,9 +8,9 @@ transient's recovery within 2 ms (or neither back in the band). What differs is 
 quantisation on the rig's bus (position 1 µrad, velocity 0.5 mrad/s, torque 1 mN·m); measured:
 ≤ 0.5 % on the RMS errors (free, TvUDE: 0.288/0.312/1.282 mrad on joints 2/3/5 against
 0.289/0.311/1.278).
-UDE: the firmware has its gains baked in and no parameter channel, so it runs UDE at the
-built κ (TvUDE's κ_min), while the co-simulation's UDE runs at κ = κ_max (the fair comparison,
-`Bench.params_for`); it is compared with the co-simulation at the firmware's gains.
+UDE: the firmware is built with TvUDE's gains (κ = κ_min); `run_sil` sets UDE's κ = κ_max
+(the co-simulation's fair comparison, `Bench.params_for`) through PARAM_SET before arming, so
+the rig's UDE is compared with the co-simulation's default UDE.
 """
 
 from __future__ import annotations
@@ -72,9 +72,10 @@ def test_sil_with_the_real_firmware_tracks_the_cosimulation(both, scenario, cont
             assert (ra is None) == (rb is None) and (ra is None or abs(rb - ra) <= 2e-3), \
                 (j, a, b)
     assert sil["faults"] == ref["faults"] == 0
-    # the drives applied the firmware's torques, quantised by the DBC (1 mN·m)
+    # the drives applied the firmware's torques, quantised by the DBC (1 mN·m); the telemetry
+    # (ARM_JOINT_STATE.tau) carries them as float32: half an ulp of |τ| besides
     tau_fw, tau_drive = run.signals["tau"], run.signals["tau_drive"]
-    assert np.abs(tau_drive - tau_fw).max() <= 0.0005 + 1e-9
+    assert np.all(np.abs(tau_drive - tau_fw) <= 0.0005 + 1e-9 + np.abs(tau_fw) * 2.0**-24)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -91,23 +92,24 @@ def test_the_firmware_loop_allocated_nothing(both, scenario):
         assert s["malformed_frames"] == s["unknown_frames"] == s["bad_link"] == "0", s
 
 
-def test_ude_in_the_firmware_is_ude_at_its_built_gain(fw_cmd, tmp_path):
-    """UDE through the rig equals the co-simulation's UDE at the firmware's gains (κ as
-    built), not the co-simulation's default UDE at κ_max (which the firmware cannot run)."""
+def test_ude_in_the_firmware_runs_at_kappa_max_set_over_the_param_protocol(fw_cmd, tmp_path):
+    """UDE through the rig equals the co-simulation's UDE at κ = κ_max (set by PARAM_SET in
+    the first cycle), not UDE at the firmware's built κ (κ_min)."""
     robot, _ = robot_and_params()
     bench = prepare(robot, ["free"], ["ude"], Settings(duration=1.5, settle=0.5,
                                                        move_time=1.0), tmp_path)
     sil = run_sil(bench, "free", "ude", fw_cmd)
-    same = run_one(bench, "free", "ude", params=bench.params)
     fair = run_one(bench, "free", "ude")
+    built = run_one(bench, "free", "ude", params=bench.params)
     assert not np.array_equal(bench.params["kappa"], bench.params_for("ude")["kappa"])
 
     def rms(run):
         return np.sqrt(np.mean((run.signals["q"] - run.signals["q_des"]) ** 2, axis=0))
 
-    assert np.all(np.abs(rms(sil) - rms(same)) <= 0.02 * rms(same) + 2e-6), (rms(sil), rms(same))
-    assert np.any(np.abs(rms(sil) - rms(fair)) > 0.1 * rms(fair))
-    np.testing.assert_allclose(sil.signals["kappa"], same.signals["kappa"], rtol=1e-9)
+    assert np.all(np.abs(rms(sil) - rms(fair)) <= 0.02 * rms(fair) + 2e-6), (rms(sil), rms(fair))
+    assert np.any(np.abs(rms(sil) - rms(built)) > 0.1 * rms(built))
+    # the gain the firmware reports (ARM_ESTIMATE.kappa, float32) is κ_max
+    np.testing.assert_allclose(sil.signals["kappa"], fair.signals["kappa"], rtol=2.0**-23)
     assert sil.meta["firmware"]["allocated"] == "0"
 
 

@@ -121,7 +121,7 @@ class App:
         self.hw = hw
         n = N
         self.n = n
-        self.link = Link(n, getattr(hw, "key", None), getattr(hw, "timestamp", None))
+        self.link = Link(n, hw, getattr(hw, "key", None), getattr(hw, "timestamp", None))
         self.q = self.link.q
         self.qd = self.link.qd
         self.tau = self.link.tau
@@ -147,11 +147,12 @@ class App:
         self.queued = 0
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
         # before the compliant reaction
-        self.params = array("d", [0.0] * prm.COUNT)
+        # (memoryviews: an array's own slice store allocates a slice object)
+        self.params = memoryview(array("d", [0.0] * prm.COUNT))
         self.control.get_params(self.params)
-        self.cand = array("d", self.params)
-        self.saved = array("d", self.params)
-        pv = memoryview(self.params)
+        self.cand = memoryview(array("d", self.params))
+        self.saved = memoryview(array("d", self.params))
+        pv = self.params
         self.p_kappa = pv[prm.KAPPA_AT:prm.KAPPA_AT + n]
         self.p_kappa_max = pv[prm.KAPPA_MAX_AT:prm.KAPPA_MAX_AT + n]
         self.p_lam = pv[prm.LAM_AT:prm.LAM_AT + n]

@@ -137,8 +137,9 @@ C_h = const(104)
 
 
 class Link:
-    def __init__(self, n, key=None, timestamp=None, link_id=0):
+    def __init__(self, n, hw, key=None, timestamp=None, link_id=0):
         self.n = n
+        self.hw = hw
         self.st = bytearray(tvmav.STATE_LEN)
         if key is not None:
             tvmav.set_key(self.st, key, link_id, timestamp or bytes(6))
@@ -243,8 +244,7 @@ class Link:
     def _begin(self, length):
         """Room for a frame with a payload of `length`: its payload offset in self.tx."""
         if self.tx_n + FRAME_MAX > TX_LEN:
-            self.bad += 1                # the queue is full: dropped (flush more often)
-            return -1
+            self.flush(self.hw)          # the queue is full: this datagram leaves now
         at = self.tx_n + HEADER
         tvmav.zero(self.tx, at, length)
         return at

@@ -3,8 +3,10 @@
 # test the rig: on SYNC it reads the FB frames, runs the generated portable controller
 # (tvude_controller.py) on the setpoint, sends the CMD frames, its telemetry and DONE.
 #
-#   micropython rig_fake_firmware.py --lib CODEGEN_DIR/micropython [--mute-after K]
-#       [--hang-at K] --rig 127.0.0.1:PORT --link PORT
+#   micropython rig_fake_firmware.py --lib CODEGEN_DIR/micropython --app firmware/app
+#       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
+# The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
+# its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib).
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
@@ -20,8 +22,11 @@ def arg(name, default=None):
 
 
 sys.path.insert(0, arg("--lib", "."))
+sys.path.insert(0, arg("--app", "."))
+import fw_link  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
+from array import array  # noqa: E402
 
 host, port = arg("--rig").split(":")
 HUB = socket.getaddrinfo(host, int(port))[0][-1]
@@ -59,28 +64,66 @@ unknown = 0
 
 poller = select.poll()
 poller.register(can, select.POLLIN)
-poller.register(link, select.POLLIN)
 link_poll = select.poll()
 link_poll.register(link, select.POLLIN)
 
 
-def drain_link():
-    global have_setpoint, enable_pending, state, peer
-    while link_poll.poll(0):
+class LinkIO:
+    """The hardware layer's link half, as fw_link wants it."""
+
+    def link_recv(self, buf):
+        global peer
+        if not link_poll.poll(0):
+            return 0
         raw, addr = link.recvfrom(2048)
-        if raw[:2] == b"TS" and raw[3] == N:
-            peer = addr
-            vals = struct.unpack_from(f"<{3 * N}d", raw, 8)
+        peer = addr
+        buf[0:len(raw)] = raw
+        return len(raw)
+
+    def link_send(self, buf, n):
+        if peer is not None:
+            link.sendto(bytes(buf[:n]), peer)
+
+
+class Stats:
+    mean = jitter = max_exec = overruns = 0
+
+
+def _key():
+    path = arg("--key-file")
+    if path is None:
+        return None
+    import binascii
+
+    with open(path) as f:
+        return binascii.unhexlify(f.read().strip())
+
+
+io = LinkIO()
+mav = fw_link.Link(N, io, _key(), bytes(6))
+sp = array("d", [0.0] * (3 * N))
+diag = [array("d", [0.0] * N) for _ in range(3)]
+
+
+def drain_link():
+    global have_setpoint, enable_pending, state
+    while True:
+        kind = mav.next(io)
+        if kind == fw_link.NONE:
+            return
+        if kind == fw_link.SETPOINT:
+            for part, at in enumerate((8, 80, 152)):   # q_des, qd_des, qdd_des: double[9]
+                fw_link.tvmav.getf(mav.pay, at, sp, part * N, N, 100)
             for i in range(N):
-                q_des[i], qd_des[i], qdd_des[i] = vals[i], vals[N + i], vals[2 * N + i]
+                q_des[i], qd_des[i], qdd_des[i] = sp[i], sp[N + i], sp[2 * N + i]
             have_setpoint = True
-        elif raw[:2] == b"TK":
-            peer = addr
-            code, a = raw[3], raw[4]
-            if code == 1 and state != 5:      # ARM
+        elif kind == fw_link.COMMAND:
+            code, a = mav.command(), mav.command_arg()
+            if code == 400 and a == 1 and state != 5:      # ARM
                 enable_pending, state = True, 2
-            elif code == 4:                   # MODE
+            elif code == 53750:                             # the controller
                 ctl.set_mode(a)
+            mav.ack(code, 0)
 
 
 def cycle(k):
@@ -110,10 +153,12 @@ def cycle(k):
             can.sendto(datagram(0, bus.BUS_OF_JOINT[j], bus.CMD_ID[j], k, cmd_buf), HUB)
     if peer is not None:
         d = ctl.diag
-        vals = q + qd + tau + d[2 * N:3 * N] + d[3 * N:4 * N] + d[0:N]
-        tm = struct.pack(f"<2sBBIBBHI4d{6 * N}d", b"TT", 1, N, k, state, 0, 0, status,
-                         0.0, 0.0, 0.0, float(unknown), *vals)
-        link.sendto(tm, peer)
+        for i in range(N):
+            mav.q[i], mav.qd[i], mav.tau[i] = q[i], qd[i], tau[i]
+            diag[0][i], diag[1][i], diag[2][i] = d[i], d[2 * N + i], d[3 * N + i]
+        Stats.overruns = unknown
+        mav.telemetry(k, 1000, k, 0, state, 0, 0, status, Stats, 0, 0, *diag)
+        mav.flush(io)
     can.sendto(datagram(0x10, 0, 2, k, b""), HUB)  # DONE
 
 

@@ -21,10 +21,12 @@ from tvude.codegen.bus import FAULTS, bus_definition, write_bus
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
+from tvude.codegen.mavlink import render_firmware_codec
 from tvude.codegen.model import load_robot
 from tvude.host.cli import main
 from tvude.host.experiments import Settings, prepare, run_one
 from tvude.host.plant import PlantFMU
+from tvude.firmware.build import APP
 from tvude.host.rig import Rig, free_port, run_sil
 
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))
@@ -48,6 +50,7 @@ def firmware_lib(arm, bench, tmp_path_factory):
     out = tmp_path_factory.mktemp("fw") / "core"
     generate_core(arm, bench.params, out, footprint=False,
                   gain_form=stability_settings(arm).gain_form, bus=bus_definition(arm, 1000.0))
+    (out / "micropython" / "tvude_mav.py").write_text(render_firmware_codec())
     return out / "micropython"
 
 
@@ -65,7 +68,7 @@ def bus(arm, tmp_path_factory):
 
 
 def stand_in(lib, *extra) -> list[str]:
-    return [MICROPYTHON, str(STAND_IN), "--lib", str(lib), *extra]
+    return [MICROPYTHON, str(STAND_IN), "--lib", str(lib), "--app", str(APP), *extra]
 
 
 def _hold_run(bench, bus, cmd, cycles, on_cycle=None, port=0):
@@ -207,7 +210,7 @@ def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path
 def test_experiment_via_sil_writes_the_cosim_schema(arm, firmware_lib, tmp_path, capsys):
     common = ["transient", "--controller", "tvude", "--duration", "0.3", "--release-at", "0.1"]
     assert main(["experiment", *common, "--out", str(tmp_path / "cosim")]) == 0
-    fw = f"{MICROPYTHON} {STAND_IN} --lib {firmware_lib}"
+    fw = f"{MICROPYTHON} {STAND_IN} --lib {firmware_lib} --app {APP}"
     assert main(["experiment", *common, "--via", "sil", "--firmware", fw,
                  "--out", str(tmp_path / "sil")]) == 0
     a = json.loads((tmp_path / "cosim" / "metrics.json").read_text())

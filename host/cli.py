@@ -188,6 +188,60 @@ def cmd_firmware_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_key_new(args: argparse.Namespace) -> int:
+    from tvude.host.link import new_key
+
+    path = new_key(args.file)
+    print(f"wrote {path}: a new MAVLink signing key (mode 0600); give it to the firmware and "
+          "the hosts that talk to it (docs/link.md)")
+    return 0
+
+
+def _sil_firmware(robot, args: argparse.Namespace, work: str) -> list[str]:
+    """The unix firmware for the robot and rate, built into `work` (incremental: seconds once
+    MicroPython's objects are built)."""
+    from pathlib import Path
+
+    from tvude.codegen.bus import bus_definition
+    from tvude.codegen.gains import controller_gains
+    from tvude.firmware.build import build_firmware
+
+    stab = _stability(args, robot)
+    params = controller_gains(robot, stab)
+    out = Path(work) / "firmware"
+    build_firmware(robot, params, "unix", out, bus=bus_definition(robot, stab.rate),
+                   gain_form=stab.gain_form, stability=stab)
+    return [str(out / "micropython"), "-m", "main"]
+
+
+def cmd_sil(args: argparse.Namespace) -> int:
+    import signal
+    import tempfile
+    import threading
+
+    from tvude.host.link import DEFAULT_KEY, load_key
+    from tvude.host.rig import firmware_command
+    from tvude.host.sil import SilService, parse_serve_address
+
+    parse_serve_address(args.mavlink)          # bad input before any build
+    key = args.key or str(DEFAULT_KEY)
+    load_key(key)
+    robot = _robot(args)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with tempfile.TemporaryDirectory(prefix="tvude-sil-") as work:
+        cmd = firmware_command(args.firmware) if args.firmware else \
+            _sil_firmware(robot, args, work)
+        rate = args.rate or _stability(args, robot).rate
+        with SilService(robot, cmd, args.mavlink, key, rate=rate) as service:
+            print(f"tvude sil: serving MAVLink on {args.mavlink}", flush=True)
+            while not stop.is_set() and service.running:
+                stop.wait(0.2)
+            service.check()
+    return 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
@@ -266,6 +320,22 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: any free port)")
     _add_robot_args(ex)
     ex.set_defaults(func=cmd_experiment)
+    sil = sub.add_parser("sil", help="the rig as a service: firmware idle, drives and plant "
+                         "at the control rate, MAVLink served until SIGINT/SIGTERM")
+    sil.add_argument("--mavlink", required=True, help="udpin:127.0.0.1:PORT, where the "
+                     "firmware's link socket serves MAVLink 2")
+    sil.add_argument("--key", default=None, help="the signing key file (default "
+                     "~/.config/tvude/mavlink.key; `tvude key new FILE` writes one)")
+    sil.add_argument("--firmware", default=None, help="the firmware's command line (default: "
+                     "built for the robot and rate, `tvude firmware build --board unix`)")
+    _add_stability_args(sil)
+    _add_robot_args(sil)
+    sil.set_defaults(func=cmd_sil)
+    key = sub.add_parser("key", help="the MAVLink signing key")
+    key_sub = key.add_subparsers(dest="key_command", required=True, parser_class=_Parser)
+    kn = key_sub.add_parser("new", help="write a new random key (64 hex characters, 0600)")
+    kn.add_argument("file", help="the key file to write (must not exist)")
+    kn.set_defaults(func=cmd_key_new)
     return parser
 
 

@@ -98,6 +98,7 @@ class Hub:
     joined: dict = field(default_factory=dict)  # participant -> len(log) when it registered
     malformed: int = 0
     log: list = field(default_factory=list)   # (cycle, source, bus, id, data): the bus trace
+    keep_log: bool = True                     # False: no trace (the free-running service)
 
     def __post_init__(self):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -111,7 +112,8 @@ class Hub:
 
     def frame(self, bus: int, can_id: int, data: bytes, cycle: int) -> None:
         """A frame from the rig's own nodes (the drives)."""
-        self.log.append((cycle, "rig", bus, can_id, data))
+        if self.keep_log:
+            self.log.append((cycle, "rig", bus, can_id, data))
         self.send(pack_datagram(bus, can_id, data, cycle))
 
     def receive(self, timeout: float) -> tuple[Datagram, tuple] | None:
@@ -146,7 +148,8 @@ class Rig:
     `start` launches the firmware and waits for its HELLO."""
 
     def __init__(self, defn, db, plant, firmware_cmd: Sequence[str], work: Path | None = None,
-                 port: int = 0, key: bytes | None = None):
+                 port: int = 0, key: bytes | None = None, link_port: int = 0,
+                 key_file: Path | None = None):
         self.defn, self.db, self.plant = defn, db, plant
         self.firmware_cmd = list(firmware_cmd)
         self.drives = DriveEmulator(defn, db)
@@ -155,16 +158,19 @@ class Rig:
         except OSError as exc:
             raise ModelError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
                              f"{exc.strerror or exc}") from None
-        self.link_port = free_port()
+        self.link_port = link_port or free_port()
         # the link is signed: a key of this run's own unless given (the firmware reads it
         # from a key file)
         import secrets
 
         self.key = key if key is not None else secrets.token_bytes(32)
         self._keydir = tempfile.TemporaryDirectory(prefix="tvude-rig-key-")
-        self.key_file = Path(self._keydir.name) / "mavlink.key"
-        self.key_file.write_text(self.key.hex() + "\n")
-        self.key_file.chmod(0o600)
+        if key_file is not None:
+            self.key_file = Path(key_file)
+        else:
+            self.key_file = Path(self._keydir.name) / "mavlink.key"
+            self.key_file.write_text(self.key.hex() + "\n")
+            self.key_file.chmod(0o600)
         self.link = ArmLink(f"udp:127.0.0.1:{self.link_port}", defn.n, self.key,
                             timeout=CYCLE_TIMEOUT)
         self._work = work
@@ -259,6 +265,21 @@ class Rig:
         if k % HEARTBEAT_CYCLES == 0:
             self.link.heartbeat(force=True)
         self.link.send_setpoint(k, t, q_des, qd_des, qdd_des)
+        self._exchange(k, t, q_meas, qd_meas)
+        try:
+            state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
+        except ModelError:
+            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
+        self.cycle += 1
+        return state
+
+    def tick(self, t: float, q_meas, qd_meas) -> None:
+        """One cycle without the host link (the rig as a service: a client of the firmware's
+        own link socket streams the setpoints): feedback, SYNC, the commands until DONE."""
+        self._exchange(self.cycle, t, q_meas, qd_meas)
+        self.cycle += 1
+
+    def _exchange(self, k: int, t: float, q_meas, qd_meas) -> None:
         for bus, can_id, data in self.drives.feedback(k, q_meas, qd_meas):
             self.hub.frame(bus, can_id, data, k)
         if self.on_cycle is not None:
@@ -281,15 +302,10 @@ class Rig:
                 if d.can_id == DONE and d.cycle == k:
                     break
                 continue
-            self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client", d.bus,
-                                 d.can_id, d.data))
+            if self.hub.keep_log:
+                self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client",
+                                     d.bus, d.can_id, d.data))
             self.drives.receive(d.bus, d.can_id, d.data)
-        try:
-            state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
-        except ModelError:
-            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
-        self.cycle += 1
-        return state
 
     def _check_gains(self, gains: dict[str, float]) -> None:
         for pid, value in gains.items():

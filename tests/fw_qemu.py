@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import fw_frames
-from fw_rig_driver import ARM, command, setpoint
+from fw_rig_driver import ARM, KEY, command, heartbeat, setpoint
 
 QEMU = ["qemu-system-arm", "-machine", "mps2-an500", "-nographic", "-monitor", "null",
         "-semihosting", "-serial", "stdio"]
@@ -61,15 +61,17 @@ def run_on_m7(elf: Path, script: str, timeout: float = 60.0, extra=()) -> str:
 
 
 def sim_script(n: int, cycles: int, q, q_des, qd=None) -> str:
-    """The sim scenario: the arm still at q, a setpoint q_des every cycle, ARM at cycle 2;
-    prints the states, the summary line and the last torques."""
+    """The sim scenario: the arm still at q, a setpoint q_des every cycle (each signed afresh
+    by the sim), a HEARTBEAT at cycle 1, ARM at cycle 2; prints the states, the summary line
+    and the last torques."""
     qd = qd or [0.0] * n
     fb = fw_frames.ids("fb")
     frames = [(fb[j], fw_frames.fb_frame(j, q[j], qd[j])) for j in range(n)]
     sp = setpoint(1, q_des, [0.0] * n, [0.0] * n)
     return (
         "import hw_sim, fw_app\n"
-        f"hw = hw_sim.Hardware({frames!r}, {sp!r}, {{2: {command(ARM)!r}}}, {cycles})\n"
+        f"hw = hw_sim.Hardware({frames!r}, {sp!r}, {{1: {heartbeat()!r}, 2: {command(ARM)!r}}}, "
+        f"{cycles}, {KEY!r})\n"
         "app = fw_app.App(hw)\n"
         "app.run()\n"
         "print('STATES', bytes(hw.states).hex())\n"

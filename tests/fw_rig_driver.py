@@ -1,8 +1,9 @@
-"""Test-side stand-in for the rig (RIG_CONTRACT §2–§4): a minimal CPython driver that plays
-the hub, the drives and the host link against the firmware running under the real unix
-MicroPython. Not the real rig (host/rig.py, whose own tests run the firmware in it): just
-enough to drive one cycle at a time and see what the firmware sent. Frames are the generated
-DBC's, encoded and decoded with cantools (fw_frames).
+"""Test-side stand-in for the rig (RIG_CONTRACT §2–§3): a minimal CPython driver that plays
+the hub, the drives and the host's MAVLink link against the firmware running under the real
+unix MicroPython. Not the real rig (host/rig.py, whose own tests run the firmware in it): just
+enough to drive one cycle at a time and see what the firmware sent. Bus frames are the
+generated DBC's, encoded and decoded with cantools (fw_frames); link frames are pymavlink's
+(mavgen's module of the dialect), signed with KEY.
 """
 
 from __future__ import annotations
@@ -10,28 +11,58 @@ from __future__ import annotations
 import socket
 import struct
 import subprocess
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import fw_frames
+from tvude.host import mav
 
 HEADER = struct.Struct("<2sBBBBII")
 F_CONTROL = 0x10
 SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
 STATES = ("BOOT", "IDLE", "ARMED", "TRACKING", "HOLD", "FAULT")
-ARM, DISARM, RESET, MODE = 1, 2, 3, 4
+ARM, DISARM, RESET, MODE = 1, 2, 3, 4      # the driver's names for the MAVLink commands
+KEY = bytes(range(32))                     # the test link's signing key
+HOST = mav.encoder(KEY)                    # signs every frame it packs; timestamps ascend
 
 
 def frame(can_id: int, data: bytes, bus: int = 0, flags: int = 0, cycle: int = 0) -> bytes:
     return HEADER.pack(b"TC", 1, flags, bus, len(data), can_id, cycle) + data
 
 
-def setpoint(seq: int, q, qd, qdd) -> bytes:
+def _pack(msg, enc=None) -> bytes:
+    enc = enc or HOST
+    out = msg.pack(enc)
+    enc.seq = (enc.seq + 1) % 256
+    return bytes(out)
+
+
+def setpoint(seq: int, q, qd, qdd, enc=None) -> bytes:
     n = len(q)
-    return b"TS" + struct.pack("<BBI", 1, n, seq) + struct.pack(f"<{3 * n}d", *q, *qd, *qdd)
+    pad = [0.0] * (9 - n)
+    return _pack(mav.dialect().MAVLink_arm_setpoint_message(
+        seq * 1000, seq, n, list(q) + pad, list(qd) + pad, list(qdd) + pad), enc)
 
 
-def command(code: int, arg: int = 0) -> bytes:
-    return b"TK" + bytes([1, code, arg])
+def command(code: int, arg: int = 0, enc=None) -> bytes:
+    m = mav.dialect()
+    cmd, p1 = {ARM: (m.MAV_CMD_COMPONENT_ARM_DISARM, 1), DISARM: (m.MAV_CMD_COMPONENT_ARM_DISARM, 0),
+               RESET: (m.ARM_CMD_RESET, 0), MODE: (m.ARM_CMD_SET_CONTROLLER, arg)}.get(
+                   code, (code, arg))
+    return _pack(m.MAVLink_command_long_message(1, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0), enc)
+
+
+def heartbeat(enc=None) -> bytes:
+    m = mav.dialect()
+    return _pack(m.MAVLink_heartbeat_message(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0,
+                                             3), enc)
+
+
+def key_file() -> str:
+    path = Path(tempfile.mkdtemp(prefix="tvude-fw-key-")) / "mavlink.key"
+    path.write_text(KEY.hex() + "\n")
+    return str(path)
 
 
 @dataclass
@@ -49,16 +80,24 @@ class Telemetry:
     e: tuple
 
 
-def parse_telemetry(data: bytes, n: int) -> Telemetry:
-    magic, ver, nn, cycle, state, _pad, reason, status = struct.unpack_from("<2sBBIBBHI", data)
-    assert magic == b"TT" and ver == 1 and nn == n and len(data) == 16 + 8 * (4 + 6 * n)
-    v = struct.unpack_from(f"<{4 + 6 * n}d", data, 16)
-    sig = [tuple(v[4 + i * n:4 + (i + 1) * n]) for i in range(6)]
-    return Telemetry(cycle, STATES[state], reason, status, tuple(v[:4]), *sig)
+def telemetry_of(msgs: dict, n: int) -> Telemetry:
+    """The cycle's ARM_JOINT_STATE, ARM_ESTIMATE and ARM_STATUS as one record."""
+    js, es, st = msgs["ARM_JOINT_STATE"], msgs["ARM_ESTIMATE"], msgs["ARM_STATUS"]
+    assert js.cycle == es.cycle == st.cycle and js.n == es.n == n
+
+    def t(v):
+        return tuple(float(x) for x in v[:n])
+
+    stats = (float(st.period_mean_us), float(st.jitter_us), float(st.max_exec_us),
+             float(st.overruns))
+    return Telemetry(st.cycle, STATES[st.state], st.reason, st.core_status, stats, t(js.q),
+                     t(js.qd), t(js.tau), t(es.d_hat), t(es.kappa), t(es.e))
 
 
 class Rig:
-    def __init__(self, micropython: str, n: int, cwd: str | None = None):
+    def __init__(self, micropython: str, n: int, cwd: str | None = None, key: str | None = "",
+                 link_port: int | None = None):
+        """`key`: the firmware's key file ("": KEY's; None: none)."""
         self.n = n
         self.hub = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.hub.bind(("127.0.0.1", 0))
@@ -68,17 +107,22 @@ class Rig:
         self.host.settimeout(5.0)
         probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         probe.bind(("127.0.0.1", 0))
-        self.link_port = probe.getsockname()[1]
+        self.link_port = link_port or probe.getsockname()[1]
         probe.close()
+        key = key_file() if key == "" else key
         self.proc = subprocess.Popen(
             [micropython, "-m", "main", "--rig", f"127.0.0.1:{self.hub.getsockname()[1]}",
-             "--link", str(self.link_port)],
+             "--link", str(self.link_port)] + (["--key-file", key] if key else []),
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
+        self.decoder = mav.encoder(KEY)    # checks the firmware's signatures
+        self.received: list = []           # every MAVLink message of the last cycle
         data, self.fw = self.hub.recvfrom(256)        # HELLO
         assert HEADER.unpack_from(data)[2] & F_CONTROL and HEADER.unpack_from(data)[5] == HELLO
         self.k = 0
-        # the firmware sends telemetry to whoever spoke on its link first: a no-op command
-        self.pending: list[bytes] = [command(DISARM)]
+        # the firmware sends to whoever spoke on its link first: a HEARTBEAT (the firmware
+        # holds when the host's stop for 1.5 s: `heartbeats` sends one every cycle)
+        self.pending: list[bytes] = [heartbeat()]
+        self.heartbeats = True
         self.summary = ""
 
     def send_link(self, datagram: bytes) -> None:
@@ -92,6 +136,8 @@ class Rig:
         n = self.n
         q = q if q is not None else [0.1] * n
         qd = qd if qd is not None else [0.0] * n
+        if self.heartbeats and self.k % 100 == 0:
+            self.pending.append(heartbeat())
         if setpoint_q is not None:
             self.pending.append(setpoint(self.k, setpoint_q, [0.0] * n, [0.0] * n))
         for d in self.pending:
@@ -122,10 +168,17 @@ class Rig:
             if cmd is not None:
                 torques[cmd[0]] = cmd[1]
         telemetry = None
+        self.received = []
+        parts: dict = {}
         self.host.setblocking(False)
         try:
             while True:
-                telemetry = parse_telemetry(self.host.recv(4096), n)
+                for msg in self.decoder.parse_buffer(bytearray(self.host.recv(65536))) or []:
+                    assert msg.get_type() != "BAD_DATA", msg
+                    self.received.append(msg)
+                    parts[msg.get_type()] = msg
+                    if msg.get_type() == "ARM_STATUS":
+                        telemetry = telemetry_of(parts, n)
         except BlockingIOError:
             pass
         self.host.settimeout(5.0)

@@ -186,6 +186,8 @@ class App:
             if kind == SETPOINT:
                 self._push_setpoint()
             elif kind == HEARTBEAT:
+                if self.host_age >= HOST_LOST_CYCLES:
+                    self._heartbeat()    # a host (back) on the link: it need not wait 1 s
                 self.host_age = 0
             elif kind == COMMAND:
                 cmd = link.command()

@@ -1,8 +1,9 @@
 """The rig as a service: the firmware (unix MicroPython), its drives and the plant FMU
 free-running at the control rate, paced to the wall clock, the firmware idle until a client
 arms it. While every drive is disabled the arm stands still (as on brakes): the plant is not
-stepped, so an idle service does not let the arm fall past its limits. The firmware's own link socket serves MAVLink on the given address (its first client
-is its peer), signed with the key file's key.
+stepped, so an idle service does not let the arm fall past its limits. The firmware's own
+link socket serves MAVLink on the given address (its first client is its peer), signed with
+the key file's key.
 
     with SilService(robot, firmware_cmd, mavlink="udpin:127.0.0.1:14560", key_file=path) as s:
         ...                                  # a client connects with ArmLink("udp:...")

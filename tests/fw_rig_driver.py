@@ -47,9 +47,9 @@ def setpoint(seq: int, q, qd, qdd, enc=None) -> bytes:
 
 def command(code: int, arg: int = 0, enc=None) -> bytes:
     m = mav.dialect()
-    cmd, p1 = {ARM: (m.MAV_CMD_COMPONENT_ARM_DISARM, 1), DISARM: (m.MAV_CMD_COMPONENT_ARM_DISARM, 0),
-               RESET: (m.ARM_CMD_RESET, 0), MODE: (m.ARM_CMD_SET_CONTROLLER, arg)}.get(
-                   code, (code, arg))
+    arm = m.MAV_CMD_COMPONENT_ARM_DISARM
+    cmd, p1 = {ARM: (arm, 1), DISARM: (arm, 0), RESET: (m.ARM_CMD_RESET, 0),
+               MODE: (m.ARM_CMD_SET_CONTROLLER, arg)}.get(code, (code, arg))
     return _pack(m.MAVLink_command_long_message(1, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0), enc)
 
 

@@ -201,7 +201,7 @@ def test_an_outside_client_connects_sets_params_is_refused_unsigned_and_tracks(s
         # ahead of the cycle last seen (its applied setpoint), not of the firmware's `queued`,
         # which lags by what is still on the way
         ahead = seq - (last.setpoint_seq + 1 if last is not None else 0)
-        while seq < total and ahead < 20:
+        while seq < total and ahead < 30:      # of the 32 the firmware buffers
             q = q0 + 0.05 * min(1.0, seq / 300)
             c.send(m.MAVLink_arm_setpoint_message(seq * 1000, seq, N, list(q) + [0.0] * 3,
                                                   [0.0] * 9, [0.0] * 9))

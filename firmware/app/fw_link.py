@@ -14,16 +14,6 @@ number conversions are the C module `tvmav`, so nothing here makes a float or al
 from array import array
 
 from micropython import const
-
-try:
-    import tvmav
-except ImportError:    # an interpreter without the C modules: the same in Python (allocates)
-    import fw_tvmav as tvmav
-
-BAD_CRC = tvmav.BAD_CRC
-OK_SIGNED = tvmav.OK_SIGNED
-OK_UNSIGNED = tvmav.OK_UNSIGNED
-REPLAY = tvmav.REPLAY
 from tvude_mav import (
     ARM_ESTIMATE_CYCLE,
     ARM_ESTIMATE_D_HAT,
@@ -111,6 +101,16 @@ from tvude_mav import (
     STATUSTEXT_TEXT,
     crc_extra,
 )
+
+try:
+    import tvmav
+except ImportError:    # an interpreter without the C modules: the same in Python (allocates)
+    import fw_tvmav as tvmav
+
+BAD_CRC = tvmav.BAD_CRC
+OK_SIGNED = tvmav.OK_SIGNED
+OK_UNSIGNED = tvmav.OK_UNSIGNED
+REPLAY = tvmav.REPLAY
 
 NONE = const(0)
 SETPOINT = const(1)

@@ -39,7 +39,7 @@ import hw_sim, fw_app, time
 from array import array
 W = 20
 C = {cycles}
-hw = hw_sim.Hardware({frames!r}, {sp!r}, {{2: {arm!r}}}, W + 3 * C + 5)
+hw = hw_sim.Hardware({frames!r}, {sp!r}, {{1: {hb!r}, 2: {arm!r}}}, W + 3 * C + 5, {key!r})
 app = fw_app.App(hw)
 app.run(W)
 t0 = time.ticks_us()
@@ -74,17 +74,18 @@ def part(name, f):
     print('PART', name, time.ticks_diff(b, a) - time.ticks_diff(e, b), R)
 def drain():
     hw.link_step = 0
+    app.queued = 0
     app._drain_link()
 def supervise():
     app._ages()
     app._supervise()
 def telemetry():
-    app.control.diagnostics()
-    link = app.link
-    link.d_hat[:] = app.control.d_hat
-    link.kappa[:] = app.control.kappa
-    link.e[:] = app.control.e
-    link.pack_telemetry(app.cycle, app.state, app.reason, app.control.status, app.stats)
+    c = app.control
+    c.diagnostics()
+    d = app.drives
+    app.link.telemetry(app.cycle, 1000, app.seq, app.queued, app.state, 0, app.reason,
+                       c.status, app.stats, d.faults, d.fault_joints, c.e, c.d_hat, c.kappa)
+    app.link.tx_n = 0
 def stats():
     app.stats.tick(hw.tick_us, 0)
     app.stats.done(5)
@@ -113,13 +114,14 @@ print(app.summary())
 def measure(elf: Path, n: int, cycles: int, reps: int) -> dict:
     import fw_frames
     from fw_qemu import run_on_m7
-    from fw_rig_driver import ARM, command, setpoint
+    from fw_rig_driver import ARM, KEY, command, heartbeat, setpoint
 
     q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5][:n] + [0.0] * max(0, n - 6)
     fb = fw_frames.ids("fb")
     frames = [(fb[j], fw_frames.fb_frame(j, q[j], 0.05)) for j in range(n)]
     sp = setpoint(1, [x + 0.02 for x in q], [0.0] * n, [0.0] * n)
-    script = SCRIPT.format(cycles=cycles, frames=frames, sp=sp, arm=command(ARM), reps=reps)
+    script = SCRIPT.format(cycles=cycles, frames=frames, sp=sp, arm=command(ARM), reps=reps,
+                           hb=heartbeat(), key=KEY)
     out = run_on_m7(elf, script, timeout=600, extra=("-icount", "shift=0"))
     m = re.search(r"RESULT (-?\d+) (\d+) (-?\d+) (\d+) (\d+)", out)
     if not m:

@@ -128,7 +128,8 @@ def test_an_outside_client_connects_sets_params_is_refused_unsigned_and_tracks(s
     c = Client(port, load_key(key_file))
     m = c.m
     # connect: the firmware's HEARTBEAT, signed, from system 1 / component 1, IDLE
-    hb = c.wait_for("HEARTBEAT", where=lambda x: x.get_srcSystem() == 1)
+    # (20 s: the service's first cycles may be slow on a loaded machine)
+    hb = c.wait_for("HEARTBEAT", timeout=20, where=lambda x: x.get_srcSystem() == 1)
     assert hb.get_srcComponent() == 1 and hb.custom_mode == m.ARM_STATE_IDLE
     assert hb.get_signed()
 

@@ -29,15 +29,14 @@ from tvude.codegen.errors import ModelError
 
 from .cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from .drives import DriveEmulator
+from .link import ArmLink, ArmState
 
 MAGIC, VERSION = b"TC", 1
 HEADER = struct.Struct("<2sBBBBII")   # magic, version, flags, bus, length, id, cycle
 FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FLAG_CONTROL = 0x01, 0x02, 0x04, 0x10
 SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
 MODES = {"tvude": 0, "ude": 1, "pd": 2}
-ARM, DISARM, RESET, MODE = 1, 2, 3, 4
-TELEMETRY_HEAD = struct.Struct("<2sBBIBBHI4d")
-TELEMETRY_FIELDS = ("q", "qd", "tau", "d_hat", "kappa", "e")
+HEARTBEAT_CYCLES = 250   # the rig's host HEARTBEAT, by cycles (the firmware's bound: 1.5 s)
 CYCLE_TIMEOUT = 2.0   # s of wall clock the firmware has for one cycle
 ARMED_STATE, TRACKING_STATE = 2, 3   # the firmware's states in its telemetry
 ARM_CYCLES = 100      # cycles the firmware has to arm
@@ -75,35 +74,6 @@ def control(code: int, cycle: int, data: bytes = b"") -> bytes:
     return pack_datagram(0, code, data, cycle, FLAG_CONTROL)
 
 
-def setpoint_datagram(seq: int, q, qd, qdd) -> bytes:
-    n = len(q)
-    return struct.pack(f"<2sBBI{3 * n}d", b"TS", 1, n, seq & 0xFFFFFFFF, *q, *qd, *qdd)
-
-
-def command_datagram(code: int, arg: int = 0) -> bytes:
-    return struct.pack("<2sBBB", b"TK", 1, code, arg)
-
-
-@dataclass
-class Telemetry:
-    cycle: int
-    state: int
-    reason: int
-    core_status: int
-    stats: tuple[float, float, float, float]  # period_us mean, jitter_us, max_us, overruns
-    values: dict[str, np.ndarray]
-
-
-def unpack_telemetry(raw: bytes, n: int) -> Telemetry | None:
-    if len(raw) != TELEMETRY_HEAD.size + 48 * n or raw[:2] != b"TT" or raw[2] != 1 \
-            or raw[3] != n:
-        return None
-    _, _, _, cycle, state, _, reason, status, *stats = TELEMETRY_HEAD.unpack_from(raw)
-    v = np.frombuffer(raw, dtype="<f8", offset=TELEMETRY_HEAD.size).reshape(6, n)
-    return Telemetry(cycle, state, reason, status, tuple(stats),
-                     {name: v[i] for i, name in enumerate(TELEMETRY_FIELDS)})
-
-
 def _parse_addr(channel: str) -> tuple[str, int]:
     host, _, port = channel.rpartition(":")
     try:
@@ -128,6 +98,7 @@ class Hub:
     joined: dict = field(default_factory=dict)  # participant -> len(log) when it registered
     malformed: int = 0
     log: list = field(default_factory=list)   # (cycle, source, bus, id, data): the bus trace
+    keep_log: bool = True                     # False: no trace (the free-running service)
 
     def __post_init__(self):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -141,7 +112,8 @@ class Hub:
 
     def frame(self, bus: int, can_id: int, data: bytes, cycle: int) -> None:
         """A frame from the rig's own nodes (the drives)."""
-        self.log.append((cycle, "rig", bus, can_id, data))
+        if self.keep_log:
+            self.log.append((cycle, "rig", bus, can_id, data))
         self.send(pack_datagram(bus, can_id, data, cycle))
 
     def receive(self, timeout: float) -> tuple[Datagram, tuple] | None:
@@ -176,7 +148,8 @@ class Rig:
     `start` launches the firmware and waits for its HELLO."""
 
     def __init__(self, defn, db, plant, firmware_cmd: Sequence[str], work: Path | None = None,
-                 port: int = 0):
+                 port: int = 0, key: bytes | None = None, link_port: int = 0,
+                 key_file: Path | None = None):
         self.defn, self.db, self.plant = defn, db, plant
         self.firmware_cmd = list(firmware_cmd)
         self.drives = DriveEmulator(defn, db)
@@ -185,9 +158,21 @@ class Rig:
         except OSError as exc:
             raise ModelError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
                              f"{exc.strerror or exc}") from None
-        self.link = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.link.bind(("127.0.0.1", 0))
-        self.link_port = free_port()
+        self.link_port = link_port or free_port()
+        # the link is signed: a key of this run's own unless given (the firmware reads it
+        # from a key file)
+        import secrets
+
+        self.key = key if key is not None else secrets.token_bytes(32)
+        self._keydir = tempfile.TemporaryDirectory(prefix="tvude-rig-key-")
+        if key_file is not None:
+            self.key_file = Path(key_file)
+        else:
+            self.key_file = Path(self._keydir.name) / "mavlink.key"
+            self.key_file.write_text(self.key.hex() + "\n")
+            self.key_file.chmod(0o600)
+        self.link = ArmLink(f"udp:127.0.0.1:{self.link_port}", defn.n, self.key,
+                            timeout=CYCLE_TIMEOUT)
         self._work = work
         self.proc: subprocess.Popen | None = None
         self.firmware_addr = None
@@ -200,7 +185,7 @@ class Rig:
         self._log = tempfile.TemporaryFile() if self._work is None else open(
             Path(self._work) / "firmware.log", "w+b")
         cmd = self.firmware_cmd + ["--rig", f"127.0.0.1:{self.hub.port}", "--link",
-                                   str(self.link_port)]
+                                   str(self.link_port), "--key-file", str(self.key_file)]
         try:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL)
@@ -248,8 +233,9 @@ class Rig:
             return None
         return dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
 
-    def command(self, code: int, arg: int = 0) -> None:
-        self.link.sendto(command_datagram(code, arg), ("127.0.0.1", self.link_port))
+    def command(self, name: str, arg: float = 0) -> None:
+        """A signed COMMAND_LONG (ArmLink.COMMANDS), applied in the next cycle."""
+        self.link.send_command(name, arg)
 
     def close(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -261,6 +247,7 @@ class Rig:
                 self.proc.wait()
         self.hub.close()
         self.link.close()
+        self._keydir.cleanup()
         if hasattr(self, "_log"):
             self._log.close()
 
@@ -271,12 +258,28 @@ class Rig:
         self.close()
 
     # -- one cycle ---------------------------------------------------------------------------
-    def step(self, t: float, q_des, qd_des, qdd_des, q_meas, qd_meas) -> Telemetry:
+    def step(self, t: float, q_des, qd_des, qdd_des, q_meas, qd_meas) -> ArmState:
         """Cycle k = self.cycle: setpoint, feedback, SYNC; wait for DONE; the drives' torques
         are then in self.drives.tau (not yet applied to the plant)."""
         k = self.cycle
-        self.link.sendto(setpoint_datagram(k, q_des, qd_des, qdd_des),
-                         ("127.0.0.1", self.link_port))
+        if k % HEARTBEAT_CYCLES == 0:
+            self.link.heartbeat(force=True)
+        self.link.send_setpoint(k, t, q_des, qd_des, qdd_des)
+        self._exchange(k, t, q_meas, qd_meas)
+        try:
+            state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
+        except ModelError:
+            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
+        self.cycle += 1
+        return state
+
+    def tick(self, t: float, q_meas, qd_meas) -> None:
+        """One cycle without the host link (the rig as a service: a client of the firmware's
+        own link socket streams the setpoints): feedback, SYNC, the commands until DONE."""
+        self._exchange(self.cycle, t, q_meas, qd_meas)
+        self.cycle += 1
+
+    def _exchange(self, k: int, t: float, q_meas, qd_meas) -> None:
         for bus, can_id, data in self.drives.feedback(k, q_meas, qd_meas):
             self.hub.frame(bus, can_id, data, k)
         if self.on_cycle is not None:
@@ -299,33 +302,27 @@ class Rig:
                 if d.can_id == DONE and d.cycle == k:
                     break
                 continue
-            self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client", d.bus,
-                                 d.can_id, d.data))
+            if self.hub.keep_log:
+                self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client",
+                                     d.bus, d.can_id, d.data))
             self.drives.receive(d.bus, d.can_id, d.data)
-        telemetry = self._telemetry(k)
-        self.cycle += 1
-        return telemetry
 
-    def _telemetry(self, k: int) -> Telemetry:
-        n = self.defn.n
-        end = time.monotonic() + CYCLE_TIMEOUT
-        while True:
-            ready, _, _ = select.select([self.link], [], [], max(0.0, end - time.monotonic()))
-            if not ready:
-                raise ModelError(f"the firmware sent no telemetry in cycle {k}")
-            raw, _ = self.link.recvfrom(65536)
-            tm = unpack_telemetry(raw, n)
-            if tm is None:
-                self.telemetry_bad += 1
-            elif tm.cycle == k:
-                return tm
+    def _check_gains(self, gains: dict[str, float]) -> None:
+        for pid, value in gains.items():
+            now = self.link.params.get(pid)
+            if now is None or np.float32(now) != np.float32(value):
+                why = "; ".join(t for _, t in self.link.statustexts[-3:]) or "no echo"
+                raise ModelError(f"the firmware did not take {pid} = {value:g} (it has "
+                                 f"{now}): {why}")
 
     # -- a whole run -------------------------------------------------------------------------
     def run(self, controller: str, setpoints: Setpoints, events: list[Event] | None = None,
-            progress: Callable[[float], None] | None = None) -> Run:
+            progress: Callable[[float], None] | None = None,
+            gains: dict[str, float] | None = None) -> Run:
         """A closed-loop run over the setpoints, as `cosim.simulate` returns it: plant signals
         from the FMU, the controller's from the firmware's telemetry (S and sat, which the
-        telemetry does not carry, are NaN)."""
+        telemetry does not carry, are NaN). `gains`: {MAVLink param id: value} set by
+        PARAM_SET in the first cycle, before the firmware arms (each echo checked)."""
         plant, n = self.plant, self.defn.n
         K = len(setpoints.t)
         T = 1.0 / self.defn.rate
@@ -349,19 +346,25 @@ class Rig:
                 next_event += 1
             row = np.concatenate([plant.get(name) for name in PLANT_SIGNALS])
             plant_log[k] = row
+            if k == 0 and gains:
+                for pid, value in gains.items():
+                    self.link.params.pop(pid, None)
+                    self.link.send_param_set(pid, value)
             if not armed:
                 # MODE and ARM until the firmware says it is armed: it may want feedback first
                 if k >= ARM_CYCLES:
                     raise ModelError(f"the firmware did not arm within {ARM_CYCLES} cycles "
                                      f"(state {state[k - 1]}, reason {reason:#x})")
-                self.command(MODE, MODES[controller])
-                self.command(ARM)
+                self.command("controller", MODES[controller])
+                self.command("arm")
             tm = self.step(plant.time, setpoints.q[k], setpoints.qd[k], setpoints.qdd[k],
                            row[i_q * n:(i_q + 1) * n], row[i_qd * n:(i_qd + 1) * n])
             for name in ("e", "d_hat", "kappa", "tau"):
-                ctl[name][k] = tm.values[name]
-            ctl["q_fw"][k], ctl["qd_fw"][k] = tm.values["q"], tm.values["qd"]
+                ctl[name][k] = getattr(tm, name)
+            ctl["q_fw"][k], ctl["qd_fw"][k] = tm.q, tm.qd
             status[k], state[k], reason = tm.core_status, tm.state, tm.reason
+            if k == 0 and gains:
+                self._check_gains(gains)
             armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
             ctl["tau_drive"][k] = self.drives.apply(T)
             plant.set_torque(self.drives.tau)
@@ -399,11 +402,30 @@ def firmware_command(spec: str | Sequence[str]) -> list[str]:
     return cmd
 
 
+def gain_changes(bench, controller: str) -> dict[str, float]:
+    """{MAVLink id: value} of the parameters the controller runs with that differ from the
+    bench's own (those the firmware is built with): UDE's κ = κ_max, as float32."""
+    from tvude.codegen.mavlink import param_entries
+
+    want = param_entries(bench.robot, bench.params_for(controller))
+    have = param_entries(bench.robot, bench.params)
+    return {w["id"]: _float32_down(w["value"]) for w, h in zip(want, have, strict=True)
+            if w["value"] != h["value"]}
+
+
+def _float32_down(x: float) -> float:
+    """PARAM_SET carries float32: x rounded down to one, so that a gain at a bound (UDE's
+    κ = κ_max, which the core checks κ ≤ κ_max against) stays within it."""
+    f = np.float32(x)
+    return float(f if float(f) <= x else np.nextafter(f, np.float32(-np.inf)))
+
+
 def run_sil(bench, scenario: str, controller: str, firmware_cmd: Sequence[str],
             progress: Callable[[str, float], None] | None = None, port: int = 0) -> Run:
     """`experiments.run_one` through the rig: the same plan, plant (its measurement delay
     included) and events, the firmware as the controller, with the gains it was built with
-    (the bench's, when both come from the same config and rate); returns the same `Run`
+    (the bench's, when both come from the same config and rate) and, by PARAM_SET, those
+    the controller's run differs in (UDE at κ_max, `Bench.params_for`); returns the same `Run`
     (settle dropped), so the metrics are the same.
     `port`: the rig's bus on 127.0.0.1 (0: any free port), where python-can attaches."""
     import cantools
@@ -424,6 +446,6 @@ def run_sil(bench, scenario: str, controller: str, firmware_cmd: Sequence[str],
             plant.set_input("payload_attached", scenario != "free" and s.payload > 0)
             report = (lambda f: progress(f"{scenario}/{controller} sil", f)) if progress \
                 else None
-            run = rig.run(controller, sp, events, report)
+            run = rig.run(controller, sp, events, report, gains=gain_changes(bench, controller))
             run.meta["firmware"] = rig.finish()   # its exit summary: allocation, counters
     return _drop_settle(run, settle_steps, s.settle)

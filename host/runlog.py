@@ -1,0 +1,184 @@
+"""What `tvude run` leaves in its --out folder (docs/run.md, "Outputs"):
+
+  run.tlog          every MAVLink frame either way, as mavutil writes a telemetry log: an 8-byte
+                    big-endian µs timestamp (Unix time), then the raw frame. `mavlogdump.py`,
+                    MAVExplorer and `mavutil.mavlink_connection(path, dialect=...)` read it
+                    (the arm's messages need the tvude_arm dialect: `read_tlog` registers it).
+  samples.parquet   a tidy table, one row per cycle and joint: cycle, time, joint, q, qd, tau,
+                    e, d_hat, kappa, q_des, qd_des, state, reason
+  transitions.json  the supervisor's state changes, each with its cause
+  run.png           the run: e, τ, d̂, κ per joint
+  metrics.json      the tracking metrics in the experiments' schema (host/metrics.py)
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import _rms, tau_chatter
+
+STAMP = struct.Struct(">Q")
+SIGNALS = ("q", "qd", "tau", "e", "d_hat", "kappa")
+
+
+class Tlog:
+    """A telemetry log writer: `frame(raw, t)` for each MAVLink frame (t: Unix seconds)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.f = open(self.path, "wb")  # noqa: SIM115 - open for the run, closed by close()
+        self.frames = 0
+
+    def frame(self, raw: bytes, t: float | None = None) -> None:
+        t = time.time() if t is None else t
+        self.f.write(STAMP.pack(int(t * 1e6)) + bytes(raw))
+        self.frames += 1
+
+    def close(self) -> None:
+        if not self.f.closed:
+            self.f.close()
+
+
+def read_tlog(path: Path, dialect_module=None) -> list:
+    """Every message of a tlog, through pymavlink's own reader; with the arm's dialect module
+    (host/link.py's), registered so that ``dialect="tvude_arm"`` finds it."""
+    import sys
+
+    from pymavlink import mavutil
+
+    kwargs = {}
+    if dialect_module is not None:
+        name = dialect_module.__name__.rsplit(".", 1)[-1]
+        sys.modules.setdefault(f"pymavlink.dialects.v20.{name}", dialect_module)
+        import pymavlink.dialects.v20 as v20
+
+        setattr(v20, name, dialect_module)
+        kwargs["dialect"] = name
+    conn = mavutil.mavlink_connection(str(path), **kwargs)
+    out = []
+    try:
+        while True:
+            m = conn.recv_match()
+            if m is None:
+                break
+            out.append(m)
+    finally:
+        conn.close()
+    return out
+
+
+class Samples:
+    """The run's samples, one row a cycle, and the setpoints they were measured against."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.rows: dict[str, list] = {k: [] for k in ("cycle", "time", "state", "reason",
+                                                      "controller", "core_status",
+                                                      "setpoint_seq", "queued")}
+        self.values: dict[str, list] = {k: [] for k in SIGNALS + ("q_des", "qd_des")}
+
+    def add(self, s, q_des, qd_des) -> None:
+        for k in self.rows:
+            self.rows[k].append(getattr(s, k))
+        for k in SIGNALS:
+            self.values[k].append(np.asarray(getattr(s, k), float)[:self.n])
+        self.values["q_des"].append(np.asarray(q_des, float))
+        self.values["qd_des"].append(np.asarray(qd_des, float))
+
+    def __len__(self) -> int:
+        return len(self.rows["cycle"])
+
+    def array(self, name: str) -> np.ndarray:
+        if name in self.values:
+            v = self.values[name]
+            return np.array(v) if v else np.zeros((0, self.n))
+        return np.asarray(self.rows[name])
+
+
+def write_parquet(samples: Samples, names, path: Path) -> Path:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    K, n = len(samples), samples.n
+    cols = {"cycle": np.repeat(samples.array("cycle").astype(np.int64), n),
+            "time": np.repeat(samples.array("time").astype(float), n),
+            "joint": np.tile(np.asarray(names, dtype=object), K)}
+    for k in SIGNALS + ("q_des", "qd_des"):
+        cols[k] = samples.array(k).reshape(-1) if K else np.zeros(0)
+    for k in ("state", "reason"):
+        cols[k] = np.repeat(samples.array(k).astype(np.int64), n)
+    pq.write_table(pa.table(cols), path)
+    return path
+
+
+def run_metrics(samples: Samples, names, task: str, controller: str, settings: dict) -> dict:
+    """The experiments' schema (host/metrics.py): one scenario (the task), one controller;
+    what the link cannot know (the true d, a release) is None."""
+    t = samples.array("time")
+    e = samples.array("e")
+    tau = samples.array("tau")
+    joints = {}
+    if len(samples):
+        tail = t >= t[-1] - 0.5
+        chatter = tau_chatter(tau)
+        for i, name in enumerate(names):
+            joints[name] = {"rms_e": float(_rms(e[:, i])), "peak_e": float(np.abs(e[:, i]).max()),
+                            "ss_e": float(np.abs(e[tail, i]).mean()), "recovery_s": None,
+                            "tau_rms": float(_rms(tau[:, i])),
+                            "tau_chatter": float(chatter[i]), "d_err_rms": None,
+                            "d_rms": None}
+    kappa = samples.array("kappa")
+    status = samples.array("core_status").astype(np.uint32)
+    return {"scenarios": {task: {controller: {
+        "joints": joints,
+        "kappa_peak": [float(v) for v in kappa.max(axis=0)] if len(samples) else [],
+        "faults": int(np.bitwise_or.reduce(status) & ~np.uint32(1)) if len(samples) else 0}}},
+        "settings": settings}
+
+
+def write_json(obj, path: Path) -> Path:
+    Path(path).write_text(json.dumps(obj, indent=2, default=_plain) + "\n")
+    return Path(path)
+
+
+def _plain(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON: {type(x).__name__}")
+
+
+def run_figure(samples: Samples, names, path: Path, title: str, events=()) -> Path:
+    from .figures import _plt
+
+    plt = _plt()
+    t = samples.array("time")
+    t = t - t[0] if len(t) else t
+    rows = (("e (mrad)", 1e3 * samples.array("e")), ("τ (N·m)", samples.array("tau")),
+            ("d̂ (N·m)", samples.array("d_hat")), ("κ", samples.array("kappa")))
+    n = len(names)
+    fig, axes = plt.subplots(len(rows), n, figsize=(2.6 * n, 7.0), sharex=True, squeeze=False)
+    for col, name in enumerate(names):
+        axes[0, col].set_title(name, fontsize=9)
+        for r, (label, v) in enumerate(rows):
+            ax = axes[r, col]
+            if len(t):
+                ax.plot(t, v[:, col], lw=0.8, color="tab:red")
+            for when, what in events:
+                ax.axvline(when, color="k", ls=":", lw=0.8)
+                if r == 0:
+                    ax.text(when, ax.get_ylim()[1], what, fontsize=6, va="top")
+            if col == 0:
+                ax.set_ylabel(label)
+        axes[-1, col].set_xlabel("t (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

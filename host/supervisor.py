@@ -312,9 +312,10 @@ class Supervisor:
         return None
 
     def stopping_distance(self, qd) -> np.ndarray:
-        """|q̇|·latency + q̇²/(2a): how far a joint goes before a stop has it at rest."""
+        """|q̇|·(latency + one cycle to the next sample) + q̇²/(2a): how far a joint goes
+        before a stop decided now or at the next sample has it at rest."""
         v = np.abs(np.asarray(qd, float))
-        return v * self.cfg.latency_cycles * self.T + v * v / (2 * self.decel)
+        return v * (self.cfg.latency_cycles + 1) * self.T + v * v / (2 * self.decel)
 
     def _position(self, q, qd) -> str | None:
         lo = self.lim.q_min + self.cfg.q_margin

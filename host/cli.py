@@ -188,6 +188,31 @@ def cmd_firmware_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tvude.host.metrics import markdown_table
+    from tvude.host.run_script import RunOptions, execute
+
+    if args.sil and args.link:
+        raise ModelError("--sil and --link: choose one (--sil starts the rig; --link is an arm)")
+    robot = _robot(args)
+    opts = RunOptions(task=args.task, controller=args.controller, link=args.link,
+                      can=args.can, key=args.key, out=Path(args.out),
+                      json=Path(args.json) if args.json else None, timeout=args.timeout)
+    result = execute(robot, opts)
+    task = next(iter(result.metrics["scenarios"]))
+    shown = list(result.metrics["scenarios"][task][args.controller]["joints"])
+    if shown:
+        print(markdown_table(result.metrics, shown))
+    print("outputs: " + ", ".join(str(p) for p in result.outputs.values()))
+    if result.trip is not None:
+        print(f"tvude run: stopped by the {result.trip.watch} watch ({result.trip.reaction}): "
+              f"{result.trip.cause}", file=sys.stderr)
+        return 3
+    return 130 if result.status == "interrupted" else 0
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
@@ -266,6 +291,26 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: any free port)")
     _add_robot_args(ex)
     ex.set_defaults(func=cmd_experiment)
+    run = sub.add_parser("run", help="run a task on the arm (or the rig): arm, stream, "
+                         "supervise, log (docs/run.md)")
+    run.add_argument("--sil", action="store_true", help="start the rig and run against it "
+                     "(the default when no --link is given)")
+    run.add_argument("--link", default=None, help="the firmware's MAVLink address: "
+                     "udp:HOST:PORT or serial:/dev/ttyACM0[:BAUD]")
+    run.add_argument("--can", default=None, help="watch the drives on this CAN bus "
+                     "(socketcan:can0); --sil watches the rig's bus")
+    run.add_argument("--task", default="line", help="line, joint:J=ANGLE,...[,duration=S], "
+                     "or a TOML file of waypoints (docs/run.md)")
+    run.add_argument("--controller", choices=tuple(REPORT_ORDER), default="tvude")
+    run.add_argument("--key", default=None, help="the signing key file (default "
+                     "~/.config/tvude/mavlink.key)")
+    run.add_argument("--timeout", type=float, default=3.0, help="s to wait for the "
+                     "firmware's HEARTBEAT before giving up (default 3)")
+    run.add_argument("--out", default="out/run", help="output folder: run.tlog, "
+                     "samples.parquet, run.png, metrics.json, transitions.json")
+    run.add_argument("--json", default=None, help="also write the metrics JSON here")
+    _add_robot_args(run)
+    run.set_defaults(func=cmd_run)
     return parser
 
 

@@ -1,0 +1,331 @@
+"""`tvude run`: connect, check the task, arm, stream the setpoints, watch, stop safely, log
+(docs/run.md).
+
+Order, so that nothing moves and nothing is written on bad input: the task is parsed and the
+key read; the link connects (the firmware's HEARTBEAT within `--timeout`, else one line); the
+first state gives the arm's position, from which the task is planned and checked; only then
+the controller is selected and the arm armed. The stream keeps the firmware's buffer AHEAD
+setpoints ahead of the one it applies, paced by the cycles it reports (not the wall clock).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tvude.codegen.errors import ModelError
+
+from . import supervisor as sv
+from .runlog import Samples, Tlog, run_figure, run_metrics, write_json, write_parquet
+from .tasks import parse_task, plan_task
+
+AHEAD = 10              # setpoints queued ahead of the applied one (LINK_CONTRACT)
+ARM_TIMEOUT = 3.0       # s for the firmware to report ARMED after the arm command
+FIRST_STATE_TIMEOUT = 3.0  # s for the first ARM_JOINT_STATE after the HEARTBEAT
+END_CYCLES = 20         # cycles held at the end before disarming
+CONTROLLER_IDS = {"tvude": 0, "ude": 1, "pd": 2}
+MAV_RESULT_ACCEPTED = 0
+
+
+@dataclass
+class RunOptions:
+    task: str = "line"
+    controller: str = "tvude"
+    link: str | None = None          # None: --sil
+    can: str | None = None
+    key: str | None = None
+    out: Path = Path("out/run")
+    json: Path | None = None
+    timeout: float = 3.0
+    rate: float | None = None        # Hz; None: the config's controller rate
+    max_cycles: int | None = None    # stop streaming after this many (tests)
+    supervisor: dict = field(default_factory=dict)   # overrides of the config's [supervisor]
+
+
+@dataclass
+class RunResult:
+    status: str                      # done, stopped, interrupted, lost
+    trip: sv.Trip | None
+    samples: Samples
+    transitions: list
+    metrics: dict
+    outputs: dict
+    frames: int
+
+
+class Stream:
+    """The setpoints to send: the plan, or after a stop the ramp to rest that replaced it."""
+
+    def __init__(self, setpoints):
+        self.q, self.qd, self.qdd = setpoints.q, setpoints.qd, setpoints.qdd
+        self.t = setpoints.t
+        self.sent = 0               # next index to send
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def replace_rest(self, q, qd, qdd) -> None:
+        """From the next unsent setpoint on, these (a stop ramp)."""
+        k = self.sent
+        T = self.t[1] - self.t[0] if len(self.t) > 1 else 1e-3
+        self.q = np.vstack([self.q[:k], q])
+        self.qd = np.vstack([self.qd[:k], qd])
+        self.qdd = np.vstack([self.qdd[:k], qdd])
+        self.t = np.arange(len(self.q)) * T
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _controller_rate(robot) -> float:
+    rate = robot.config.sections.get("controller", {}).get("rate", 1000.0)
+    return float(rate)
+
+
+def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> RunResult:
+    """The whole run. `link_factory(address, n, key, timeout, on_message)` makes the ArmLink
+    (default host/link.py's); `sil_factory(robot, key)` the rig service for --sil (default
+    host/sil.py's SilService), a context manager with `.address` and `.bus_channel`."""
+    from .link import ArmLink, load_key
+
+    rate = opts.rate or _controller_rate(robot)
+    if opts.controller not in CONTROLLER_IDS:
+        raise ModelError(f"controller '{opts.controller}' (known: "
+                         f"{', '.join(CONTROLLER_IDS)})")
+    task = parse_task(opts.task, robot)
+    cfg_table = dict(robot.config.sections.get("supervisor", {}) or {})
+    cfg_table.update(opts.supervisor)
+    cfg = sv.supervisor_config(cfg_table, f"{robot.config.path}: [supervisor]")
+    key = load_key(opts.key)
+    link_factory = link_factory or ArmLink
+    frames: list = []           # raw frames before the log folder exists (after connect)
+    tlog: list = [None]
+
+    def on_message(raw: bytes, t: float) -> None:
+        if tlog[0] is None:
+            frames.append((raw, t))
+        else:
+            tlog[0].frame(raw, t)
+
+    with ExitStack() as stack:
+        address = opts.link
+        can_spec = opts.can
+        if address is None:
+            if sil_factory is None:
+                from .sil import SilService
+
+                sil_factory = SilService
+            service = stack.enter_context(_start_sil(sil_factory, robot, key, rate))
+            address = service.address
+            if can_spec is None and getattr(service, "bus_channel", None):
+                can_spec = f"tvude:{service.bus_channel}"
+        link = stack.enter_context(link_factory(address, robot.n, key, timeout=opts.timeout,
+                                                on_message=on_message))
+        link.connect()
+        first = _first_state(link, address)
+        ik_rate = rate
+        setpoints = plan_task(task, robot, first.q[:robot.n], ik_rate)
+        watch = None
+        if can_spec:
+            from .can_watch import DriveWatch, open_bus
+
+            watch = DriveWatch(robot, rate, open_bus(can_spec))
+            stack.callback(watch.close)
+        out = Path(opts.out)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ModelError(f"--out {out}: cannot write here: {exc.strerror or exc}") from None
+        tlog[0] = Tlog(out / "run.tlog")
+        stack.callback(tlog[0].close)
+        for raw, t in frames:
+            tlog[0].frame(raw, t)
+        return _run(robot, opts, link, setpoints, cfg, rate, watch, out, tlog[0])
+
+
+
+
+def _start_sil(factory, robot, key, rate):
+    return factory(robot, key=key, rate=rate)
+
+
+def _first_state(link, address: str):
+    end = time.monotonic() + FIRST_STATE_TIMEOUT
+    while time.monotonic() < end:
+        link.heartbeat()
+        got = link.poll(0.05)
+        if got:
+            return got[-1]
+    raise ModelError(f"link {address}: HEARTBEAT but no joint state within "
+                     f"{FIRST_STATE_TIMEOUT:g} s")
+
+
+def _command(link, name: str, arg: float = 0) -> int:
+    return link.command(name, arg)
+
+
+def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> RunResult:
+    names = robot.joint_names
+    n = robot.n
+    clock = time.monotonic
+    t0 = clock()
+    lines: list[str] = []
+
+    def log(tr: sv.Transition) -> None:
+        line = (f"[{tr.time - t0:7.3f} s, cycle {tr.cycle}] {tr.before} → {tr.after}: "
+                f"{tr.cause}")
+        lines.append(line)
+        _say(f"tvude run: {line}")
+
+    sup = sv.Supervisor(sv.Limits.of(robot), cfg, rate=rate, log=log)
+    stream = Stream(setpoints)
+    samples = Samples(n)
+    status = "done"
+    tracking = False             # the firmware has applied a setpoint of ours
+    sup.go(sv.ARMING, f"task {opts.task}, controller {opts.controller}", clock())
+    try:
+        result = _command(link, "controller", CONTROLLER_IDS[opts.controller])
+        if result != MAV_RESULT_ACCEPTED:
+            raise ModelError(f"the firmware refused controller {opts.controller} "
+                             f"(MAV_RESULT {result})")
+        result = _command(link, "arm", 1)
+        if result != MAV_RESULT_ACCEPTED:
+            raise ModelError(f"the firmware refused to arm (MAV_RESULT {result})")
+        armed_by = clock() + ARM_TIMEOUT
+        done_at = None
+        last_progress = 0.0
+        while True:
+            now = clock()
+            link.heartbeat()
+            trip = sup.tick(now)
+            states = link.poll(0.02)
+            for s in states:
+                k = s.setpoint_seq
+                if sup.state == sv.ARMING and s.state in (sv.FW_ARMED, sv.FW_TRACKING):
+                    sup.go(sv.RUNNING, f"firmware {sv.FW_STATE_NAMES[s.state]}", now, s.cycle)
+                if sup.state == sv.ARMING:
+                    continue
+                if s.state == sv.FW_TRACKING:
+                    tracking = True
+                idx = min(max(k, 0), len(stream) - 1)
+                samples.add(s, stream.q[idx], stream.qd[idx])
+                trip = sup.observe(s, now) or trip
+                if watch is not None:
+                    for j, faults in watch.poll():
+                        trip = sup.drive_frame(j, faults, now) or trip
+            if sup.state == sv.ARMING and now > armed_by:
+                raise ModelError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
+            if trip is not None and trip is sup.trip and not getattr(trip, "_acted", False):
+                object.__setattr__(trip, "_acted", True)
+                status = "lost" if trip.watch == "link" else "stopped"
+                _react(link, trip, stream, sup, rate)
+                if trip.reaction != "stop":
+                    done_at = now
+            applied = (states[-1].setpoint_seq if tracking else -1) if states else None
+            if sup.state in (sv.RUNNING, sv.STOPPING) and applied is not None:
+                while stream.sent < len(stream) and stream.sent <= applied + AHEAD:
+                    _send(link, stream, stream.sent, sup)
+                if tracking and applied >= len(stream) - 1 and done_at is None:
+                    done_at = now
+                    if sup.state == sv.RUNNING:
+                        sup.go(sv.DONE, "the task's last setpoint applied", now,
+                               states[-1].cycle)
+                    else:
+                        sup.go(sv.HELD, "at rest after the stop ramp", now, states[-1].cycle)
+                    _command(link, "hold")
+            if opts.max_cycles is not None and len(samples) >= opts.max_cycles and \
+                    done_at is None:
+                done_at = now
+                sup.go(sv.DONE, f"max cycles {opts.max_cycles}", now)
+                _command(link, "hold")
+            if done_at is not None and (now - done_at > END_CYCLES / rate or
+                                        sup.state == sv.LOST):
+                break
+            if now - last_progress > 0.2 and samples.rows["cycle"]:
+                last_progress = now
+                _progress(samples, len(stream), names)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        sup.go(sv.HELD, "interrupted (Ctrl-C): hold, then disarm", clock())
+        _safe(link, "hold")
+    finally:
+        if sup.state != sv.LOST:
+            _safe(link, "disarm", 0)
+        sup.go(sv.DISARMED, "disarmed" if sup.state != sv.LOST else "firmware lost",
+               clock())
+        sys.stderr.write("\n")
+    outputs = _write(robot, opts, samples, sup, lines, out)
+    metrics = outputs.pop("_metrics")
+    return RunResult(status, sup.trip, samples, sup.transitions, metrics, outputs,
+                     tlog.frames)
+
+
+def _safe(link, name: str, arg: float = 0) -> None:
+    try:
+        link.command(name, arg)
+    except (ModelError, OSError):
+        pass   # the firmware is gone: its own watchdog holds the arm
+
+
+def _send(link, stream: Stream, seq: int, sup: sv.Supervisor) -> None:
+    i = seq
+    link.send_setpoint(seq, float(stream.t[i]), stream.q[i], stream.qd[i], stream.qdd[i])
+    sup.setpoint_sent(stream.q[i], stream.qd[i])
+    stream.sent = seq + 1
+
+
+def _react(link, trip: sv.Trip, stream: Stream, sup: sv.Supervisor, rate: float) -> None:
+    if trip.watch == "link":
+        return   # nothing can be commanded: the firmware's HOST_LOST watchdog holds the arm
+    if trip.reaction == "stop":
+        k = max(stream.sent - 1, 0)
+        q, qd, qdd = sv.stop_ramp(stream.q[k], stream.qd[k], sup.decel, rate,
+                                  hold_cycles=END_CYCLES)
+        stream.replace_rest(q, qd, qdd)
+        return
+    if trip.reaction == "compliant":
+        _safe(link, "compliant", 1)
+    _safe(link, "hold")
+
+
+def _progress(samples: Samples, total: int, names) -> None:
+    k = samples.rows["setpoint_seq"][-1]
+    e = samples.values["e"][-1]
+    tau = samples.values["tau"][-1]
+    j = int(np.argmax(np.abs(e)))
+    jt = int(np.argmax(np.abs(tau)))
+    frac = min(1.0, max(k, 0) / max(total - 1, 1))
+    bar = "#" * int(20 * frac)
+    sys.stderr.write(f"\r  [{bar:<20}] {100 * frac:5.1f}%  |e| max {1e3 * abs(e[j]):6.3f} mrad "
+                     f"({names[j]})  |τ| max {abs(tau[jt]):6.2f} N·m ({names[jt]})   ")
+    sys.stderr.flush()
+
+
+def _write(robot, opts, samples, sup, lines, out: Path) -> dict:
+    names = robot.joint_names
+    outputs = {"tlog": out / "run.tlog"}
+    outputs["parquet"] = write_parquet(samples, names, out / "samples.parquet")
+    write_json([{"time": t.time, "cycle": t.cycle, "from": t.before, "to": t.after,
+                 "cause": t.cause} for t in sup.transitions], out / "transitions.json")
+    outputs["transitions"] = out / "transitions.json"
+    task_name = Path(opts.task).stem if opts.task.endswith(".toml") else opts.task.split(":")[0]
+    settings = {"robot": robot.name, "task": opts.task, "controller": opts.controller,
+                "rate_hz": sup.T and 1.0 / sup.T, "link": opts.link or "sil",
+                "units": {"errors": "rad", "torques": "N.m", "times": "s"},
+                "stopped_by": None if sup.trip is None else
+                {"watch": sup.trip.watch, "reaction": sup.trip.reaction,
+                 "cause": sup.trip.cause}}
+    m = run_metrics(samples, names, task_name, opts.controller, settings)
+    outputs["metrics"] = write_json(m, out / "metrics.json")
+    if opts.json:
+        write_json(m, Path(opts.json))
+    if len(samples):
+        outputs["figure"] = run_figure(samples, names, out / "run.png",
+                                       f"tvude run: {opts.task}, {opts.controller}")
+    outputs["_metrics"] = m
+    return outputs

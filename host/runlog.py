@@ -53,11 +53,13 @@ def read_tlog(path: Path, dialect_module=None) -> list:
 
     kwargs = {}
     if dialect_module is not None:
-        name = dialect_module.__name__.rsplit(".", 1)[-1]
-        sys.modules.setdefault(f"pymavlink.dialects.v20.{name}", dialect_module)
-        import pymavlink.dialects.v20 as v20
+        import importlib
 
-        setattr(v20, name, dialect_module)
+        name = dialect_module.__name__.rsplit(".", 1)[-1]
+        for wire in ("v10", "v20"):   # mavutil picks v20 only with MAVLINK20 set
+            package = importlib.import_module(f"pymavlink.dialects.{wire}")
+            sys.modules.setdefault(f"pymavlink.dialects.{wire}.{name}", dialect_module)
+            setattr(package, name, dialect_module)
         kwargs["dialect"] = name
     conn = mavutil.mavlink_connection(str(path), **kwargs)
     out = []

@@ -23,7 +23,8 @@ from . import supervisor as sv
 from .runlog import Samples, Tlog, run_figure, run_metrics, write_json, write_parquet
 from .tasks import parse_task, plan_task
 
-AHEAD = 10              # setpoints queued ahead of the applied one (LINK_CONTRACT)
+AHEAD = 16              # setpoints queued ahead of the applied one (LINK_CONTRACT: ~10;
+                        # 16 of the FIFO's 32 give a Python host 16 ms of slack at 1 kHz)
 ARM_TIMEOUT = 3.0       # s for the firmware to report ARMED after the arm command
 FIRST_STATE_TIMEOUT = 3.0  # s for the first ARM_JOINT_STATE after the HEARTBEAT
 END_CYCLES = 20         # cycles held at the end before disarming
@@ -44,6 +45,7 @@ class RunOptions:
     rate: float | None = None        # Hz; None: the config's controller rate
     max_cycles: int | None = None    # stop streaming after this many (tests)
     supervisor: dict = field(default_factory=dict)   # overrides of the config's [supervisor]
+    on_state: object = None          # called with each ArmState while running (tests' hook)
 
 
 @dataclass
@@ -198,12 +200,13 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
             raise ModelError(f"the firmware refused to arm (MAV_RESULT {result})")
         armed_by = clock() + ARM_TIMEOUT
         done_at = None
+        acted = False
         last_progress = 0.0
         while True:
             now = clock()
             link.heartbeat()
-            trip = sup.tick(now)
-            states = link.poll(0.02)
+            sup.tick(now)
+            states = link.poll(0.001)
             for s in states:
                 k = s.setpoint_seq
                 if sup.state == sv.ARMING and s.state in (sv.FW_ARMED, sv.FW_TRACKING):
@@ -214,14 +217,16 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                     tracking = True
                 idx = min(max(k, 0), len(stream) - 1)
                 samples.add(s, stream.q[idx], stream.qd[idx])
-                trip = sup.observe(s, now) or trip
-                if watch is not None:
-                    for j, faults in watch.poll():
-                        trip = sup.drive_frame(j, faults, now) or trip
+                if opts.on_state is not None:
+                    opts.on_state(s)
+                sup.observe(s, now)
+            if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
+                for j, faults in watch.poll():
+                    sup.drive_frame(j, faults, now)
             if sup.state == sv.ARMING and now > armed_by:
                 raise ModelError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
-            if trip is not None and trip is sup.trip and not getattr(trip, "_acted", False):
-                object.__setattr__(trip, "_acted", True)
+            if sup.trip is not None and not acted:
+                acted, trip = True, sup.trip
                 status = "lost" if trip.watch == "link" else "stopped"
                 _react(link, trip, stream, sup, rate)
                 if trip.reaction != "stop":

@@ -80,8 +80,8 @@ class SupervisorConfig:
     torque_cycles: int = 50         # ... held this many cycles running (saturation, not a peak)
     e_max: float = 0.05             # rad, tracking error bound
     stop_time: float = 0.1          # s: the deceleration available is q̇_max / stop_time
-    latency_cycles: int = 14        # cycles before a stop acts: the firmware's buffer ahead (10),
-                                    # the link, one cycle of telemetry
+    latency_cycles: int = 20        # cycles before a stop acts: the firmware's buffer ahead (16),
+                                    # the link both ways, a cycle of telemetry
     firmware_timeout: float = 3.0   # s without a message from the firmware: "firmware lost"
     collision: CollisionSettings = CollisionSettings()
     reactions: dict = field(default_factory=lambda: dict(DEFAULT_REACTIONS))

@@ -93,7 +93,7 @@ def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> Run
     """The whole run. `link_factory(address, n, key, timeout, on_message)` makes the ArmLink
     (default host/link.py's); `sil_factory(robot, key)` the rig service for --sil (default
     host/sil.py's SilService), a context manager with `.address` and `.bus_channel`."""
-    from .link import ArmLink, load_key
+    from .link import ArmLink
 
     rate = opts.rate or _controller_rate(robot)
     if opts.controller not in CONTROLLER_IDS:
@@ -103,7 +103,7 @@ def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> Run
     cfg_table = dict(robot.config.sections.get("supervisor", {}) or {})
     cfg_table.update(opts.supervisor)
     cfg = sv.supervisor_config(cfg_table, f"{robot.config.path}: [supervisor]")
-    key = load_key(opts.key)
+    key = _key(opts)
     link_factory = link_factory or ArmLink
     frames: list = []           # raw frames before the log folder exists (after connect)
     tlog: list = [None]
@@ -150,6 +150,20 @@ def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> Run
         return _run(robot, opts, link, setpoints, cfg, rate, watch, out, tlog[0])
 
 
+
+
+def _key(opts: RunOptions) -> bytes:
+    """The key of --key, else of the default file; --sil without either: a fresh key for this
+    run only (the rig and this host are its only holders)."""
+    import secrets
+
+    from .link import DEFAULT_KEY, load_key
+
+    if opts.key is not None:
+        return load_key(opts.key)
+    if DEFAULT_KEY.expanduser().is_file() or opts.link is not None:
+        return load_key(DEFAULT_KEY)
+    return secrets.token_bytes(32)
 
 
 def _start_sil(factory, robot, key, rate):

@@ -221,19 +221,26 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
             link.heartbeat()
             sup.tick(now)
             states = link.poll(0.001)
-            for s in states:
-                k = s.setpoint_seq
-                if sup.state == sv.ARMING and s.state in (sv.FW_ARMED, sv.FW_TRACKING):
+            if sup.state == sv.ARMING:
+                up = [i for i, s in enumerate(states) if s.state in (sv.FW_ARMED,
+                                                                     sv.FW_TRACKING)]
+                if up:
+                    s = states[up[0]]
                     sup.go(sv.RUNNING, f"firmware {sv.FW_STATE_NAMES[s.state]}", now, s.cycle)
-                if sup.state == sv.ARMING:
-                    continue
-                if s.state == sv.FW_TRACKING:
-                    tracking = True
-                idx = min(max(k, 0), len(stream) - 1)
-                samples.add(s, stream.q[idx], stream.qd[idx])
+                    states = states[up[0]:]
+                else:
+                    states = []
+            if states:
+                tracking = tracking or any(s.state == sv.FW_TRACKING for s in states)
+                # the stream first: what keeps the firmware's buffer from running dry
+                if tracking or sup.state == sv.RUNNING:
+                    _top_up(link, stream, sup, states[-1].setpoint_seq if tracking else -1)
+                idx = [min(max(s.setpoint_seq, 0), len(stream) - 1) for s in states]
+                samples.add_batch(states, stream.q[idx], stream.qd[idx])
                 if opts.on_state is not None:
-                    opts.on_state(s)
-                sup.observe(s, now)
+                    for s in states:
+                        opts.on_state(s)
+                sup.observe_batch(states, now)
             if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
                 for j, faults in watch.poll():
                     sup.drive_frame(j, faults, now)
@@ -247,8 +254,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                     done_at = now
             applied = (states[-1].setpoint_seq if tracking else -1) if states else None
             if sup.state in (sv.RUNNING, sv.STOPPING) and applied is not None:
-                while stream.sent < len(stream) and stream.sent <= applied + AHEAD:
-                    _send(link, stream, stream.sent, sup)
+                _top_up(link, stream, sup, applied)
                 if tracking and applied >= len(stream) - 1 and done_at is None:
                     done_at = now
                     if sup.state == sv.RUNNING:
@@ -265,7 +271,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
             if done_at is not None and (now - done_at > END_CYCLES / rate or
                                         sup.state == sv.LOST):
                 break
-            if now - last_progress > 0.2 and samples.rows["cycle"]:
+            if now - last_progress > 0.2 and len(samples):
                 last_progress = now
                 _progress(samples, len(stream), names)
     except KeyboardInterrupt:
@@ -291,6 +297,12 @@ def _safe(link, name: str, arg: float = 0) -> None:
         pass   # the firmware is gone: its own watchdog holds the arm
 
 
+def _top_up(link, stream: Stream, sup: sv.Supervisor, applied: int) -> None:
+    """Send until AHEAD setpoints are queued beyond the one applied."""
+    while stream.sent < len(stream) and stream.sent <= applied + AHEAD:
+        _send(link, stream, stream.sent, sup)
+
+
 def _send(link, stream: Stream, seq: int, sup: sv.Supervisor) -> None:
     i = seq
     link.send_setpoint(seq, float(stream.t[i]), stream.q[i], stream.qd[i], stream.qdd[i])
@@ -313,9 +325,9 @@ def _react(link, trip: sv.Trip, stream: Stream, sup: sv.Supervisor, rate: float)
 
 
 def _progress(samples: Samples, total: int, names) -> None:
-    k = samples.rows["setpoint_seq"][-1]
-    e = samples.values["e"][-1]
-    tau = samples.values["tau"][-1]
+    k = samples.last("setpoint_seq")
+    e = np.asarray(samples.last("e"))[:len(names)]
+    tau = np.asarray(samples.last("tau"))[:len(names)]
     j = int(np.argmax(np.abs(e)))
     jt = int(np.argmax(np.abs(tau)))
     frac = min(1.0, max(k, 0) / max(total - 1, 1))

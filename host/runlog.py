@@ -75,31 +75,46 @@ def read_tlog(path: Path, dialect_module=None) -> list:
 
 
 class Samples:
-    """The run's samples, one row a cycle, and the setpoints they were measured against."""
+    """The run's samples, one a cycle (the ArmStates as received, turned into arrays when
+    asked: nothing per cycle but a list append), and the setpoints they were measured against."""
+
+    ROWS = ("cycle", "time", "state", "reason", "controller", "core_status", "setpoint_seq",
+            "queued")
 
     def __init__(self, n: int):
         self.n = n
-        self.rows: dict[str, list] = {k: [] for k in ("cycle", "time", "state", "reason",
-                                                      "controller", "core_status",
-                                                      "setpoint_seq", "queued")}
-        self.values: dict[str, list] = {k: [] for k in SIGNALS + ("q_des", "qd_des")}
+        self.states: list = []
+        self.q_des: list = []
+        self.qd_des: list = []
+        self._cache: dict = {}
 
     def add(self, s, q_des, qd_des) -> None:
-        for k in self.rows:
-            self.rows[k].append(getattr(s, k))
-        for k in SIGNALS:
-            self.values[k].append(np.asarray(getattr(s, k), float)[:self.n])
-        self.values["q_des"].append(np.asarray(q_des, float))
-        self.values["qd_des"].append(np.asarray(qd_des, float))
+        self.add_batch([s], [q_des], [qd_des])
+
+    def add_batch(self, states, q_des, qd_des) -> None:
+        self.states.extend(states)
+        self.q_des.extend(q_des)
+        self.qd_des.extend(qd_des)
+        self._cache.clear()
 
     def __len__(self) -> int:
-        return len(self.rows["cycle"])
+        return len(self.states)
+
+    def last(self, name: str):
+        return getattr(self.states[-1], name)
 
     def array(self, name: str) -> np.ndarray:
-        if name in self.values:
-            v = self.values[name]
-            return np.array(v) if v else np.zeros((0, self.n))
-        return np.asarray(self.rows[name])
+        if name not in self._cache:
+            if name in ("q_des", "qd_des"):
+                rows = getattr(self, name)
+                v = np.array(rows, dtype=float) if rows else np.zeros((0, self.n))
+            elif name in SIGNALS:
+                v = np.array([np.asarray(getattr(s, name), float)[:self.n]
+                              for s in self.states]) if self.states else np.zeros((0, self.n))
+            else:
+                v = np.array([getattr(s, name) for s in self.states])
+            self._cache[name] = v
+        return self._cache[name]
 
 
 def write_parquet(samples: Samples, names, path: Path) -> Path:

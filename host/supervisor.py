@@ -140,34 +140,68 @@ class CollisionDetector:
 
     def update(self, d_hat, dt: float) -> bool:
         """One sample of d̂, `dt` s after the last; True while an alarm is confirmed."""
-        d = np.asarray(d_hat, dtype=float)
-        if self.lp is None:
-            self.lp = d.copy()
-        a_lp = dt / (self.s.lowpass + dt)
-        self.lp += a_lp * (d - self.lp)
-        r = np.abs(d - self.lp)
-        self.residual = r
-        over = r > self.threshold
-        self.count = self.count + 1 if over.any() else 0
-        if self.count == 0:
-            a_s = dt / (self.s.adapt + dt)
-            self.sigma += a_s * (np.minimum(r, self.threshold) - self.sigma)
+        self.update_batch(np.asarray(d_hat, dtype=float)[None, :], dt)
         return self.count >= self.s.confirm
+
+    def update_batch(self, D: np.ndarray, dt: float) -> int:
+        """Samples of d̂ (K, n), `dt` s apart: the row where an alarm is first confirmed (or
+        already was, 0), else -1. The threshold is the one at the batch's start (σ moves over
+        `adapt` = 0.5 s, a batch is a few ms); the low-pass, σ and the count run sample by
+        sample (the recursions through scipy's lfilter)."""
+        from scipy.signal import lfilter
+
+        D = np.asarray(D, dtype=float)
+        if self.lp is None:
+            self.lp = D[0].copy()
+        a = dt / (self.s.lowpass + dt)
+        Y, _ = lfilter([a], [1.0, a - 1.0], D, axis=0, zi=((1.0 - a) * self.lp)[None, :])
+        self.lp = Y[-1].copy()
+        R = np.abs(D - Y)
+        thr = self.threshold
+        over = (R > thr).any(axis=1)
+        runs = run_lengths(over[:, None], np.array([self.count]))[:, 0]
+        self.count = int(runs[-1])
+        quiet = runs == 0
+        if quiet.any():
+            b = dt / (self.s.adapt + dt)
+            X = np.minimum(R[quiet], thr)
+            S, _ = lfilter([b], [1.0, b - 1.0], X, axis=0,
+                           zi=((1.0 - b) * self.sigma)[None, :])
+            self.sigma = S[-1].copy()
+        alarm = np.flatnonzero(runs >= self.s.confirm)
+        k = int(alarm[0]) if alarm.size else -1
+        self.residual = R[k] if k >= 0 else R[-1]
+        return k
 
     def joints_over(self) -> list[int]:
         return [int(j) for j in np.flatnonzero(self.residual > self.threshold)]
 
 
+def run_lengths(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:
+    """For a (K, m) boolean array: how many rows running each column has been true up to and
+    including each row, `carry` (m) the count before the first row."""
+    K = flags.shape[0]
+    idx = np.arange(K)[:, None]
+    last_false = np.maximum.accumulate(np.where(flags, -1, idx), axis=0)
+    return np.where(flags, np.where(last_false < 0, carry[None, :] + idx + 1, idx - last_false),
+                    0)
+
+
+BATCH = 10   # rows a detector sees at once offline: what the live loop gets per poll
+
+
 def detect_collisions(d_hat: np.ndarray, dt: float, tau_max,
-                      settings: CollisionSettings = CollisionSettings()) -> list[int]:
-    """The sample indices where an alarm starts, over a recorded run (K, n) of d̂."""
+                      settings: CollisionSettings = CollisionSettings(),
+                      batch: int = BATCH) -> list[int]:
+    """The sample indices where an alarm starts, over a recorded run (K, n) of d̂, fed to
+    the detector `batch` rows at a time as the live loop does."""
     det = CollisionDetector(tau_max, settings)
     starts, up = [], False
-    for k, row in enumerate(d_hat):
-        alarm = det.update(row, dt)
-        if alarm and not up:
-            starts.append(k)
-        up = alarm
+    for b in range(0, len(d_hat), batch):
+        k = det.update_batch(d_hat[b:b + batch], dt)
+        if k >= 0 and not up:
+            starts.append(b + k)
+        up = det.count >= settings.confirm
     return starts
 
 
@@ -256,53 +290,100 @@ class Supervisor:
 
     def observe(self, s, now: float) -> Trip | None:
         """One cycle's ArmState."""
+        return self.observe_batch([s], now)
+
+    def observe_batch(self, states: list, now: float) -> Trip | None:
+        """The ArmStates received since the last call, in order: every watch over all of them
+        at once (a Python host cannot afford a numpy pass per joint per cycle at 1 kHz); the
+        earliest row that trips any watch decides."""
+        if not states:
+            return None
         self.heard(now)
-        dt = self.T if self.last_cycle < 0 else max(1, s.cycle - self.last_cycle) * self.T
-        self.last_cycle, self.last_time = s.cycle, now
-        collided = self.collision.update(s.d_hat, dt)
+        n = len(self.lim.q_min)
+        cycles = np.array([s.cycle for s in states])
+        gap = cycles[0] - self.last_cycle if self.last_cycle >= 0 else 1
+        dt = self.T * max(1, int(np.median(np.diff(cycles)))) if len(cycles) > 1 else \
+            self.T * max(1, int(gap))
+        self.last_cycle, self.last_time = int(cycles[-1]), now
+        rows = {k: np.array([np.asarray(getattr(s, k), float)[:n] for s in states])
+                for k in ("q", "qd", "tau", "e", "d_hat")}
+        first_alarm = self.collision.update_batch(rows["d_hat"], dt)
         if self.trip is not None or self.state not in (RUNNING, STOPPING):
             return None
-        if s.state not in (FW_ARMED, FW_TRACKING):
-            name = FW_STATE_NAMES.get(s.state, str(s.state))
-            return self._trip("firmware", f"firmware went {name} on its own (reason "
-                              f"{reason_text(s.reason)})", s.cycle, now)
-        q, qd = np.asarray(s.q, float), np.asarray(s.qd, float)
-        n = len(self.lim.q_min)
-        q, qd = q[:n], qd[:n]
-        cause = self._position(q, qd)
-        if cause:
-            return self._trip("position", cause, s.cycle, now)
-        over = np.abs(qd) > self.cfg.qd_fraction * self.lim.qd_max
-        if over.any():
-            j = int(np.argmax(over))
-            return self._trip("velocity", f"joint {self.lim.names[j]} at {qd[j]:+.3f} rad/s, "
-                              f"bound {self.cfg.qd_fraction * self.lim.qd_max[j]:.3f}",
-                              s.cycle, now)
-        tau = np.asarray(s.tau, float)[:n]
-        high = np.abs(tau) >= self.cfg.tau_fraction * self.lim.tau_max
-        self.torque_run = np.where(high, self.torque_run + 1, 0)
-        if (self.torque_run >= self.cfg.torque_cycles).any():
-            j = int(np.argmax(self.torque_run))
-            return self._trip("torque", f"joint {self.lim.names[j]} at {tau[j]:+.2f} N·m for "
-                              f"{self.torque_run[j]} cycles (bound "
-                              f"{self.cfg.tau_fraction * self.lim.tau_max[j]:.2f})", s.cycle, now)
-        e = np.asarray(s.e, float)[:n]
-        if self.state == RUNNING and (np.abs(e) > self.cfg.e_max).any():
-            j = int(np.argmax(np.abs(e)))
-            return self._trip("tracking", f"joint {self.lim.names[j]} tracking error "
-                              f"{e[j] * 1e3:+.1f} mrad (bound {self.cfg.e_max * 1e3:g})",
-                              s.cycle, now)
-        if collided and self.state == RUNNING:
-            over = self.collision.joints_over()
-            return self._trip("collision", "d̂ jumped on " + ", ".join(
-                f"{self.lim.names[i]} ({self.collision.residual[i]:.2f} N·m > "
-                f"{self.collision.threshold[i]:.2f})" for i in over[:3]), s.cycle, now)
-        faults = [int(b) for b in np.asarray(getattr(s, "drive_faults", []) or [])[:n]]
-        if any(faults):
-            j = next(i for i, b in enumerate(faults) if b)
-            return self._trip("drive", f"drive {self.lim.names[j]} reports faults "
-                              f"{faults[j]:#04x} (ARM_STATUS)", s.cycle, now)
-        return None
+        K = len(states)
+        found: list[tuple[int, int, str, object]] = []   # (row, watch order, watch, detail)
+
+        def first(mask):
+            hit = np.flatnonzero(mask)
+            return int(hit[0]) if hit.size else None
+
+        fw = np.array([s.state not in (FW_ARMED, FW_TRACKING) for s in states])
+        if (k := first(fw)) is not None:
+            found.append((k, 0, "firmware", None))
+        lo = self.lim.q_min + self.cfg.q_margin
+        hi = self.lim.q_max - self.cfg.q_margin
+        q, qd = rows["q"], rows["qd"]
+        reach = q + np.sign(qd) * self.stopping_distance(qd)
+        if (k := first(((reach > hi) | (reach < lo)).any(axis=1))) is not None:
+            found.append((k, 1, "position", ("measured", q[k], qd[k], reach[k])))
+        elif self.sent is not None:
+            sq, sqd = self.sent
+            sreach = sq + np.sign(sqd) * self.stopping_distance(sqd)
+            if ((sreach > hi) | (sreach < lo)).any():
+                found.append((K - 1, 1, "position", ("streamed", sq, sqd, sreach)))
+        vel = np.abs(qd) > self.cfg.qd_fraction * self.lim.qd_max
+        if (k := first(vel.any(axis=1))) is not None:
+            found.append((k, 2, "velocity", None))
+        high = np.abs(rows["tau"]) >= self.cfg.tau_fraction * self.lim.tau_max
+        runs = run_lengths(high, self.torque_run)
+        self.torque_run = runs[-1].copy()
+        if (k := first((runs >= self.cfg.torque_cycles).any(axis=1))) is not None:
+            found.append((k, 3, "torque", runs[k]))
+        if self.state == RUNNING:
+            if (k := first((np.abs(rows["e"]) > self.cfg.e_max).any(axis=1))) is not None:
+                found.append((k, 4, "tracking", None))
+            if first_alarm >= 0:
+                found.append((first_alarm, 5, "collision", None))
+        faults = np.array([np.asarray(getattr(s, "drive_faults", np.zeros(n)), int)[:n]
+                           for s in states])
+        if (k := first(faults.any(axis=1))) is not None:
+            found.append((k, 6, "drive", faults[k]))
+        if not found:
+            return None
+        k, _, watch, detail = min(found, key=lambda f: (f[0], f[1]))
+        s, names = states[k], self.lim.names
+        if watch == "firmware":
+            cause = (f"firmware went {FW_STATE_NAMES.get(s.state, str(s.state))} on its own "
+                     f"(reason {reason_text(s.reason)})")
+        elif watch == "position":
+            what, pos, v, r = detail
+            j = int(np.argmax((r > hi) | (r < lo)))
+            side, bound = ("upper", hi[j]) if r[j] > hi[j] else ("lower", lo[j])
+            cause = (f"joint {names[j]} would stop at {r[j]:+.4f} rad ({what} {pos[j]:+.4f} "
+                     f"rad at {v[j]:+.3f} rad/s), past its {side} limit less the margin "
+                     f"{bound:+.4f}")
+        elif watch == "velocity":
+            j = int(np.argmax(vel[k]))
+            cause = (f"joint {names[j]} at {qd[k, j]:+.3f} rad/s, bound "
+                     f"{self.cfg.qd_fraction * self.lim.qd_max[j]:.3f}")
+        elif watch == "torque":
+            j = int(np.argmax(detail))
+            cause = (f"joint {names[j]} at {rows['tau'][k, j]:+.2f} N·m for {detail[j]} cycles "
+                     f"(bound {self.cfg.tau_fraction * self.lim.tau_max[j]:.2f})")
+        elif watch == "tracking":
+            j = int(np.argmax(np.abs(rows["e"][k])))
+            cause = (f"joint {names[j]} tracking error {rows['e'][k, j] * 1e3:+.1f} mrad "
+                     f"(bound {self.cfg.e_max * 1e3:g})")
+        elif watch == "collision":
+            det = self.collision
+            over = det.joints_over()
+            cause = "d̂ jumped on " + ", ".join(
+                f"{names[i]} ({det.residual[i]:.2f} N·m > {det.threshold[i]:.2f})"
+                for i in over[:3])
+        else:
+            j = int(np.flatnonzero(detail)[0])
+            cause = f"drive {names[j]} reports faults {int(detail[j]):#04x} (ARM_STATUS)"
+        return self._trip(watch, cause, s.cycle, now)
 
     def drive_frame(self, joint: int, faults: int, now: float, source: str = "CAN") -> Trip | None:
         """A drive's fault byte as the host read it on the bus."""
@@ -316,23 +397,6 @@ class Supervisor:
         before a stop decided now or at the next sample has it at rest."""
         v = np.abs(np.asarray(qd, float))
         return v * (self.cfg.latency_cycles + 1) * self.T + v * v / (2 * self.decel)
-
-    def _position(self, q, qd) -> str | None:
-        lo = self.lim.q_min + self.cfg.q_margin
-        hi = self.lim.q_max - self.cfg.q_margin
-        ahead = [(q, qd, "measured")]
-        if self.sent is not None:
-            ahead.append((self.sent[0], self.sent[1], "streamed"))
-        for pos, vel, what in ahead:
-            reach = pos + np.sign(vel) * self.stopping_distance(vel)
-            bad = (reach > hi) | (reach < lo)
-            if bad.any():
-                j = int(np.argmax(bad))
-                side, bound = ("upper", hi[j]) if reach[j] > hi[j] else ("lower", lo[j])
-                return (f"joint {self.lim.names[j]} would stop at {reach[j]:+.4f} rad "
-                        f"({what} {pos[j]:+.4f} rad at {vel[j]:+.3f} rad/s), past its {side} "
-                        f"limit less the margin {bound:+.4f}")
-        return None
 
     def _trip(self, watch: str, cause: str, cycle: int, now: float) -> Trip:
         reaction = self.cfg.reactions.get(watch, "hold")

@@ -1,0 +1,125 @@
+"""A free-running rig for the run's tests, in its own process: the real firmware (unix
+MicroPython, a process of its own), the drive emulator and the plant FMU stepped as fast as
+the firmware answers (at most the control rate), its MAVLink served by the firmware's own link
+socket; the joints braked while every drive is disabled (as a real arm's brakes hold it before
+it is armed). It stands in for host/sil.py's SilService where that is not there; the run
+connects to `address` as to an arm. A process, not a thread: the rig's Python and the host's
+would share one interpreter lock and starve the setpoint stream."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import struct
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
+    import cantools
+    from tvude.codegen.bus import bus_definition, write_bus
+    from tvude.codegen.model import load_robot
+    from tvude.host.experiments import Settings, prepare, run_setup
+    from tvude.host.plant import PlantFMU
+    from tvude.host.rig import DONE, SYNC, Rig, control
+
+    robot = load_robot(*robot_args)
+    bench = prepare(robot, ["free"], ["tvude"], Settings(rate=rate), Path(work) / "bench")
+    _, _, _, plant_params = run_setup(bench, "free")
+    defn = bus_definition(robot, rate)
+    q_log, applied = [], []
+    with tempfile.TemporaryDirectory(prefix="tvude-runrig-") as tmp:
+        write_bus(defn, tmp)
+        db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))
+        with PlantFMU(bench.fmu, plant_params, step=1.0 / rate) as plant, \
+                Rig(defn, db, plant, fw_cmd, work=Path(work), key=key) as rig:
+            plant.set_input("payload_attached", False)
+            rig.start()
+            outbox.put(("ready", rig.link_port, rig.hub.port))
+            T, n = 1.0 / rate, defn.n
+            start = time.monotonic()
+            error = None
+            try:
+                while True:
+                    k = rig.cycle
+                    try:
+                        msg = inbox.get_nowait()
+                    except queue.Empty:
+                        msg = None
+                    if msg == "stop":
+                        break
+                    if msg is not None:
+                        plant.set_input(*msg)
+                        applied.append((k, *msg))
+                    q_log.append(plant.get("q")[:n])
+                    for bus, can_id, data in rig.drives.feedback(k, plant.get("q_meas"),
+                                                                 plant.get("qd_meas")):
+                        rig.hub.frame(bus, can_id, data, k)
+                    rig.hub.send(control(SYNC, k, struct.pack("<d", plant.time)))
+                    end = time.monotonic() + 2.0
+                    while True:
+                        if time.monotonic() > end:
+                            raise RuntimeError(f"the firmware did not answer cycle {k}: "
+                                               f"{rig.firmware_output()}")
+                        got = rig.hub.receive(0.1)
+                        if got is None:
+                            continue
+                        d, _ = got
+                        if d.control:
+                            if d.can_id == DONE and d.cycle == k:
+                                break
+                            continue
+                        rig.drives.receive(d.bus, d.can_id, d.data)
+                    rig.hub.log.clear()
+                    tau = rig.drives.apply(T)
+                    if rig.drives.enabled.any():
+                        plant.set_torque(tau)
+                        plant.step(T)
+                    rig.cycle += 1
+                    ahead = start + rig.cycle * T - time.monotonic()
+                    if ahead > 0:
+                        time.sleep(ahead)
+            except Exception as exc:  # noqa: BLE001 - reported to the test
+                error = f"{type(exc).__name__}: {exc}"
+            outbox.put(("done", np.array(q_log), applied, error, rig.cycle))
+
+
+class FreeRig:
+    def __init__(self, fw_cmd, key: bytes, work: Path, rate: float = 1000.0,
+                 robot_args=(None,)):
+        ctx = mp.get_context("spawn")
+        self.inbox, self.outbox = ctx.Queue(), ctx.Queue()
+        self.proc = ctx.Process(target=_serve, args=(robot_args, list(fw_cmd), key, str(work),
+                                                     rate, self.inbox, self.outbox),
+                                daemon=True)
+        self.address = self.bus_channel = None
+        self.q_log = self.applied = self.error = None
+        self.cycles = 0
+
+    def set_plant_input(self, name: str, value) -> None:
+        self.inbox.put((name, value))
+
+    def __enter__(self) -> FreeRig:
+        self.proc.start()
+        kind, link_port, hub_port = self.outbox.get(timeout=300)
+        self.address = f"udp:127.0.0.1:{link_port}"
+        self.bus_channel = f"127.0.0.1:{hub_port}"
+        return self
+
+    def finish(self) -> None:
+        """Stop the rig and fetch its logs (q of the plant every cycle, the inputs applied)."""
+        if self.q_log is not None:
+            return
+        self.inbox.put("stop")
+        _, self.q_log, self.applied, self.error, self.cycles = self.outbox.get(timeout=60)
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.finish()
+        finally:
+            self.proc.join(10)
+            if self.proc.is_alive():
+                self.proc.terminate()

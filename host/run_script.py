@@ -10,6 +10,7 @@ setpoints ahead of the one it applies, paced by the cycles it reports (not the w
 
 from __future__ import annotations
 
+import gc
 import sys
 import time
 from contextlib import ExitStack
@@ -23,8 +24,9 @@ from . import supervisor as sv
 from .runlog import Samples, Tlog, run_figure, run_metrics, write_json, write_parquet
 from .tasks import parse_task, plan_task
 
-AHEAD = 16              # setpoints queued ahead of the applied one (LINK_CONTRACT: ~10;
-                        # 16 of the FIFO's 32 give a Python host 16 ms of slack at 1 kHz)
+AHEAD = 28              # setpoints queued ahead of the applied one (the FIFO holds 32; the
+                        # contract's ~10 left a Python host on a loaded machine too little
+                        # slack against the firmware's 5-cycle setpoint watchdog)
 ARM_TIMEOUT = 3.0       # s for the firmware to report ARMED after the arm command
 FIRST_STATE_TIMEOUT = 3.0  # s for the first ARM_JOINT_STATE after the HEARTBEAT
 END_CYCLES = 20         # cycles held at the end before disarming
@@ -181,7 +183,16 @@ def _first_state(link, address: str):
                      f"{FIRST_STATE_TIMEOUT:g} s")
 
 
+def _drain(link, limit: float = 2.0) -> None:
+    """Read what waits on the link (the telemetry of every cycle since the last read): a
+    COMMAND_ACK arriving behind a full socket buffer would be dropped by the kernel."""
+    end = time.monotonic() + limit
+    while link.poll(0.0) and time.monotonic() < end:
+        pass
+
+
 def _command(link, name: str, arg: float = 0) -> int:
+    _drain(link)
     return link.command(name, arg)
 
 
@@ -203,7 +214,14 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
     samples = Samples(n)
     status = "done"
     tracking = False             # the firmware has applied a setpoint of ours
+    applied = -1                 # the last of ours it reported applied
     sup.go(sv.ARMING, f"task {opts.task}, controller {opts.controller}", clock())
+    # a full collection over every module's objects took 0.4 s here: longer than the buffer
+    # ahead. The collector is off while streaming (what the loop allocates is freed by
+    # reference counting; the states it keeps are kept anyway)
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     try:
         result = _command(link, "controller", CONTROLLER_IDS[opts.controller])
         if result != MAV_RESULT_ACCEPTED:
@@ -233,8 +251,9 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
             if states:
                 tracking = tracking or any(s.state == sv.FW_TRACKING for s in states)
                 # the stream first: what keeps the firmware's buffer from running dry
+                applied = _applied(states, stream, applied)
                 if tracking or sup.state == sv.RUNNING:
-                    _top_up(link, stream, sup, states[-1].setpoint_seq if tracking else -1)
+                    _top_up(link, stream, sup, applied)
                 idx = [min(max(s.setpoint_seq, 0), len(stream) - 1) for s in states]
                 samples.add_batch(states, stream.q[idx], stream.qd[idx])
                 if opts.on_state is not None:
@@ -252,8 +271,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                 _react(link, trip, stream, sup, rate)
                 if trip.reaction != "stop":
                     done_at = now
-            applied = (states[-1].setpoint_seq if tracking else -1) if states else None
-            if sup.state in (sv.RUNNING, sv.STOPPING) and applied is not None:
+            if sup.state in (sv.RUNNING, sv.STOPPING) and states:
                 _top_up(link, stream, sup, applied)
                 if tracking and applied >= len(stream) - 1 and done_at is None:
                     done_at = now
@@ -279,6 +297,8 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
         sup.go(sv.HELD, "interrupted (Ctrl-C): hold, then disarm", clock())
         _safe(link, "hold")
     finally:
+        gc.unfreeze()
+        gc.enable()
         if sup.state != sv.LOST:
             _safe(link, "disarm", 0)
         sup.go(sv.DISARMED, "disarmed" if sup.state != sv.LOST else "firmware lost",
@@ -295,6 +315,15 @@ def _safe(link, name: str, arg: float = 0) -> None:
         link.command(name, arg)
     except (ModelError, OSError):
         pass   # the firmware is gone: its own watchdog holds the arm
+
+
+def _applied(states, stream: Stream, before: int) -> int:
+    """The newest setpoint of ours the firmware reports applied: from its TRACKING states
+    only (ARMED and HOLD report whatever they hold), never one not sent yet."""
+    seqs = [s.setpoint_seq for s in states if s.state == sv.FW_TRACKING]
+    if not seqs:
+        return before
+    return max(before, min(max(seqs), stream.sent - 1))
 
 
 def _top_up(link, stream: Stream, sup: sv.Supervisor, applied: int) -> None:

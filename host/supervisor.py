@@ -80,7 +80,7 @@ class SupervisorConfig:
     torque_cycles: int = 50         # ... held this many cycles running (saturation, not a peak)
     e_max: float = 0.05             # rad, tracking error bound
     stop_time: float = 0.1          # s: the deceleration available is q̇_max / stop_time
-    latency_cycles: int = 20        # cycles before a stop acts: the firmware's buffer ahead (16),
+    latency_cycles: int = 32        # cycles before a stop acts: the firmware's buffer ahead (28),
                                     # the link both ways, a cycle of telemetry
     firmware_timeout: float = 3.0   # s without a message from the firmware: "firmware lost"
     collision: CollisionSettings = CollisionSettings()
@@ -147,14 +147,12 @@ class CollisionDetector:
         """Samples of d̂ (K, n), `dt` s apart: the row where an alarm is first confirmed (or
         already was, 0), else -1. The threshold is the one at the batch's start (σ moves over
         `adapt` = 0.5 s, a batch is a few ms); the low-pass, σ and the count run sample by
-        sample (the recursions through scipy's lfilter)."""
-        from scipy.signal import lfilter
-
+        sample (first-order recursions, `ewma`)."""
         D = np.asarray(D, dtype=float)
         if self.lp is None:
             self.lp = D[0].copy()
         a = dt / (self.s.lowpass + dt)
-        Y, _ = lfilter([a], [1.0, a - 1.0], D, axis=0, zi=((1.0 - a) * self.lp)[None, :])
+        Y = ewma(D, a, self.lp)
         self.lp = Y[-1].copy()
         R = np.abs(D - Y)
         thr = self.threshold
@@ -164,10 +162,7 @@ class CollisionDetector:
         quiet = runs == 0
         if quiet.any():
             b = dt / (self.s.adapt + dt)
-            X = np.minimum(R[quiet], thr)
-            S, _ = lfilter([b], [1.0, b - 1.0], X, axis=0,
-                           zi=((1.0 - b) * self.sigma)[None, :])
-            self.sigma = S[-1].copy()
+            self.sigma = ewma(np.minimum(R[quiet], thr), b, self.sigma)[-1].copy()
         alarm = np.flatnonzero(runs >= self.s.confirm)
         k = int(alarm[0]) if alarm.size else -1
         self.residual = R[k] if k >= 0 else R[-1]
@@ -175,6 +170,27 @@ class CollisionDetector:
 
     def joints_over(self) -> list[int]:
         return [int(j) for j in np.flatnonzero(self.residual > self.threshold)]
+
+
+def ewma(X: np.ndarray, a: float, y0: np.ndarray) -> np.ndarray:
+    """y_k = y_{k−1} + a (x_k − y_{k−1}) over the rows of X from y0, in one product: y_k =
+    (1−a)^(k+1) y0 + Σ_{i≤k} a (1−a)^(k−i) x_i."""
+    K = X.shape[0]
+    W = _weights(K, a)
+    return W @ X + (1.0 - a) ** np.arange(1, K + 1)[:, None] * y0[None, :]
+
+
+_WEIGHTS: dict = {}
+
+
+def _weights(K: int, a: float) -> np.ndarray:
+    key = (K, a)
+    if key not in _WEIGHTS:
+        if len(_WEIGHTS) > 256:
+            _WEIGHTS.clear()
+        lag = np.arange(K)[:, None] - np.arange(K)[None, :]
+        _WEIGHTS[key] = np.where(lag >= 0, a * (1.0 - a) ** np.maximum(lag, 0), 0.0)
+    return _WEIGHTS[key]
 
 
 def run_lengths(flags: np.ndarray, carry: np.ndarray) -> np.ndarray:

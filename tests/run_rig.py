@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
+def _serve(robot_args, fw_cmd, key, work, rate, pace, inbox, outbox):
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
     from tvude.codegen.model import load_robot
@@ -38,9 +38,18 @@ def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
                 Rig(defn, db, plant, fw_cmd, work=Path(work), key=key) as rig:
             plant.set_input("payload_attached", False)
             rig.start()
-            outbox.put(("ready", rig.link_port, rig.hub.port))
-            T, n = 1.0 / rate, defn.n
+            relay = _Relay(rig.link_port)
+            outbox.put(("ready", relay.port, rig.hub.port))
+            while not relay.pump():   # no cycle before the host has spoken (see _Relay)
+                time.sleep(0.005)
+                try:
+                    if inbox.get_nowait() == "stop":
+                        outbox.put(("done", np.zeros((0, defn.n)), [], None, 0))
+                        return
+                except queue.Empty:
+                    pass
             start = time.monotonic()
+            T, n = 1.0 / rate, defn.n
             error = None
             try:
                 while True:
@@ -58,6 +67,7 @@ def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
                     for bus, can_id, data in rig.drives.feedback(k, plant.get("q_meas"),
                                                                  plant.get("qd_meas")):
                         rig.hub.frame(bus, can_id, data, k)
+                    relay.pump()
                     rig.hub.send(control(SYNC, k, struct.pack("<d", plant.time)))
                     end = time.monotonic() + 2.0
                     while True:
@@ -74,12 +84,13 @@ def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
                             continue
                         rig.drives.receive(d.bus, d.can_id, d.data)
                     rig.hub.log.clear()
+                    relay.pump()
                     tau = rig.drives.apply(T)
                     if rig.drives.enabled.any():
                         plant.set_torque(tau)
                         plant.step(T)
                     rig.cycle += 1
-                    ahead = start + rig.cycle * T - time.monotonic()
+                    ahead = start + rig.cycle / pace - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
             except Exception as exc:  # noqa: BLE001 - reported to the test
@@ -87,13 +98,57 @@ def _serve(robot_args, fw_cmd, key, work, rate, inbox, outbox):
             outbox.put(("done", np.array(q_log), applied, error, rig.cycle))
 
 
+PACE = 100.0   # cycles per second of wall clock at most: a tenth of real time at 1 kHz, so
+               # that a Python host parses every cycle's telemetry on a loaded machine (the
+               # run is paced by the firmware's cycles, not the clock: the same run, slower)
+
+
+class _Relay:
+    """The host's address: datagrams both ways between the host and the firmware's link port.
+    The rig cycles only once the host has spoken: the firmware, until it knows its peer,
+    allocates a little every cycle (learn_peer) and runs out of heap in ~1800 cycles."""
+
+    def __init__(self, fw_port: int):
+        import socket
+
+        self.outer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.outer.bind(("127.0.0.1", 0))
+        self.outer.setblocking(False)
+        self.inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.inner.bind(("127.0.0.1", 0))
+        self.inner.connect(("127.0.0.1", fw_port))
+        self.inner.setblocking(False)
+        self.port = self.outer.getsockname()[1]
+        self.host = None
+
+    def pump(self) -> bool:
+        """Forward what waits either way; True once the host has spoken."""
+        while True:
+            try:
+                data, addr = self.outer.recvfrom(65536)
+            except BlockingIOError:
+                break
+            self.host = addr
+            self.inner.send(data)
+        while self.host is not None:
+            try:
+                data = self.inner.recv(65536)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            try:
+                self.outer.sendto(data, self.host)
+            except OSError:
+                pass   # the host is gone
+        return self.host is not None
+
+
 class FreeRig:
     def __init__(self, fw_cmd, key: bytes, work: Path, rate: float = 1000.0,
-                 robot_args=(None,)):
+                 robot_args=(None,), pace: float = PACE):
         ctx = mp.get_context("spawn")
         self.inbox, self.outbox = ctx.Queue(), ctx.Queue()
         self.proc = ctx.Process(target=_serve, args=(robot_args, list(fw_cmd), key, str(work),
-                                                     rate, self.inbox, self.outbox),
+                                                     rate, pace, self.inbox, self.outbox),
                                 daemon=True)
         self.address = self.bus_channel = None
         self.q_log = self.applied = self.error = None

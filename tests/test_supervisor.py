@@ -219,3 +219,15 @@ def test_tip_impulse_is_detected_in_time(bench, default_arm, controller):
     delay = (alarms[0] - k0) * 1e-3
     print(f"{controller}: {force:g} N × {width * 1e3:g} ms detected after {delay * 1e3:.0f} ms")
     assert delay <= DETECT_BOUND
+
+
+def test_ewma_is_the_recursion():
+    from tvude.host.supervisor import ewma
+
+    rng = np.random.default_rng(3)
+    x, y0, a = rng.normal(size=(25, 4)), rng.normal(size=4), 0.047
+    y, out = y0.copy(), []
+    for row in x:
+        y = y + a * (row - y)
+        out.append(y.copy())
+    assert np.allclose(ewma(x, a, y0), out, atol=1e-14)

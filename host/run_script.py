@@ -91,10 +91,10 @@ def _controller_rate(robot) -> float:
     return float(rate)
 
 
-def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> RunResult:
+def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
     """The whole run. `link_factory(address, n, key, timeout, on_message)` makes the ArmLink
-    (default host/link.py's); `sil_factory(robot, key)` the rig service for --sil (default
-    host/sil.py's SilService), a context manager with `.address` and `.bus_channel`."""
+    (default host/link.py's). --sil (no `opts.link`): the rig as `tvude sil`, a process of
+    its own (SilProcess)."""
     from .link import ArmLink
 
     rate = opts.rate or _controller_rate(robot)
@@ -120,14 +120,8 @@ def execute(robot, opts: RunOptions, link_factory=None, sil_factory=None) -> Run
         address = opts.link
         can_spec = opts.can
         if address is None:
-            if sil_factory is None:
-                from .sil import SilService
-
-                sil_factory = SilService
-            service = stack.enter_context(_start_sil(sil_factory, robot, key, rate))
+            service = stack.enter_context(SilProcess(robot, key, opts.key))
             address = service.address
-            if can_spec is None and getattr(service, "bus_channel", None):
-                can_spec = f"tvude:{service.bus_channel}"
         link = stack.enter_context(link_factory(address, robot.n, key, timeout=opts.timeout,
                                                 on_message=on_message))
         link.connect()
@@ -168,8 +162,70 @@ def _key(opts: RunOptions) -> bytes:
     return secrets.token_bytes(32)
 
 
-def _start_sil(factory, robot, key, rate):
-    return factory(robot, key=key, rate=rate)
+SIL_START = 900.0   # s for `tvude sil` to say it serves (it may build the firmware first)
+
+
+class SilProcess:
+    """`tvude sil` as a child process serving MAVLink on a free loopback port: the rig's
+    Python and this host's do not share an interpreter lock (one process, the rig's thread
+    would starve the setpoint stream). SIGTERM at the end (it exits 0)."""
+
+    def __init__(self, robot, key: bytes, key_path: str | None):
+        import os
+        import tempfile
+
+        from .rig import free_port
+
+        self.port = free_port()
+        self.address = f"udp:127.0.0.1:{self.port}"
+        self._tmp = tempfile.TemporaryDirectory(prefix="tvude-run-sil-")
+        if key_path is None:
+            key_path = str(Path(self._tmp.name) / "mavlink.key")
+            fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write(key.hex() + "\n")
+        self.cmd = [sys.executable, "-m", "tvude.host.cli", "sil", "--mavlink",
+                    f"udpin:127.0.0.1:{self.port}", "--key", str(key_path),
+                    "--robot", str(robot.urdf_path)]
+        if getattr(robot.config, "path", None):
+            self.cmd += ["--config", str(robot.config.path)]
+        self.proc = None
+
+    def __enter__(self) -> SilProcess:
+        import subprocess
+
+        _say("tvude run: starting the rig (tvude sil; the first time it builds the firmware)")
+        self._err = open(Path(self._tmp.name) / "sil.err", "w+")  # noqa: SIM115
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=self._err,
+                                     stdin=subprocess.DEVNULL, text=True)
+        end = time.monotonic() + SIL_START
+        while True:
+            line = self.proc.stdout.readline()
+            if "serving MAVLink" in line:
+                return self
+            if not line or time.monotonic() > end:
+                self.__exit__()
+                raise ModelError(f"--sil: the rig did not start: {self._last_error()}")
+
+    def _last_error(self) -> str:
+        self._err.seek(0)
+        lines = [x for x in self._err.read().splitlines() if x.strip()]
+        return lines[-1] if lines else "(no output)"
+
+    def __exit__(self, *exc) -> None:
+        import signal
+        import subprocess
+
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if hasattr(self, "_err"):
+            self._err.close()
+        self._tmp.cleanup()
 
 
 def _first_state(link, address: str):

@@ -98,7 +98,7 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, inbox, outbox):
             outbox.put(("done", np.array(q_log), applied, error, rig.cycle))
 
 
-PACE = 100.0   # cycles per second of wall clock at most: a tenth of real time at 1 kHz, so
+PACE = 50.0    # cycles per second of wall clock at most: a twentieth of real time at 1 kHz, so
                # that a Python host parses every cycle's telemetry on a loaded machine (the
                # run is paced by the firmware's cycles, not the clock: the same run, slower)
 

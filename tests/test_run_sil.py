@@ -85,16 +85,16 @@ def test_line_end_to_end_through_the_cli(fw_cmd, keyed, tmp_path, default_arm):
 
 
 def test_joint_limit_approached_is_stopped_before_it(fw_cmd, keyed, tmp_path, default_arm):
-    """A joint move to 14 mrad short of the shoulder's limit, inside the supervisor's margin
-    (0.05 rad): the position watch stops it before the margin; the firmware's own guard never
-    has to act."""
+    """A joint move (1.5 s) to 14 mrad short of the shoulder's limit, inside the supervisor's
+    margin (0.05 rad): the position watch stops it before the margin; the firmware's own guard
+    never has to act."""
     from tvude.host.run_script import RunOptions, execute
 
     key, key_file = keyed
     j, q_max = 1, float(default_arm.q_max[1])
     with FreeRig(fw_cmd, key, tmp_path) as rig:
-        res = execute(default_arm, RunOptions(link=rig.address, key=key_file,
-                                              task=f"joint:shoulder_pitch={q_max - 0.014}",
+        task = f"joint:shoulder_pitch={q_max - 0.014},duration=1.5"
+        res = execute(default_arm, RunOptions(link=rig.address, key=key_file, task=task,
                                               out=tmp_path / "out", timeout=10))
         time.sleep(0.3)
         rig.finish()

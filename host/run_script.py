@@ -324,6 +324,11 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
             if sup.trip is not None and not acted:
                 acted, trip = True, sup.trip
                 status = "lost" if trip.watch == "link" else "stopped"
+                if trip.watch == "firmware" and "SETPOINT_TIMEOUT" in trip.cause and \
+                        stream.sent < len(stream):
+                    _say("tvude run: the host fell behind: the firmware's setpoint buffer ran "
+                         f"dry with {len(stream) - stream.sent} setpoints still to send (a "
+                         "loaded machine: run the rig slower, or on its own cores)")
                 _react(link, trip, stream, sup, rate)
                 if trip.reaction != "stop":
                     done_at = now

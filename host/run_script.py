@@ -122,7 +122,9 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         if address is None:
             service = stack.enter_context(SilProcess(robot, key, opts.key))
             address = service.address
-        link = stack.enter_context(link_factory(address, robot.n, key, timeout=opts.timeout,
+        # a rig just started may take longer than an arm to send its first HEARTBEAT
+        timeout = opts.timeout if opts.link is not None else max(opts.timeout, SIL_CONNECT)
+        link = stack.enter_context(link_factory(address, robot.n, key, timeout=timeout,
                                                 on_message=on_message))
         link.connect()
         first = _first_state(link, address)
@@ -163,6 +165,7 @@ def _key(opts: RunOptions) -> bytes:
 
 
 SIL_START = 900.0   # s for `tvude sil` to say it serves (it may build the firmware first)
+SIL_CONNECT = 30.0  # s for its firmware's first HEARTBEAT after that (measured > 3 s, loaded)
 
 
 class SilProcess:

@@ -173,6 +173,7 @@ class Rig:
         self.telemetry_bad = 0
         self.cycle = 0
         self.on_cycle: Callable[[Rig, int], None] | None = None  # a test's hook, before SYNC
+        self.inject = None  # a fault injector (host/faults.py Injector): the seams below
 
     # -- the firmware process ----------------------------------------------------------------
     def start(self, timeout: float = 10.0) -> None:
@@ -258,8 +259,13 @@ class Rig:
         k = self.cycle
         if k % HEARTBEAT_CYCLES == 0:
             self.link.heartbeat(force=True)
-        self.link.send_setpoint(k, t, q_des, qd_des, qdd_des)
-        for bus, can_id, data in self.drives.feedback(k, q_meas, qd_meas):
+        inj = self.inject
+        if inj is None or inj.setpoint(k):
+            sp = (q_des, qd_des, qdd_des) if inj is None else inj.setpoint_values(
+                k, q_des, qd_des, qdd_des)
+            self.link.send_setpoint(k, t, *sp)
+        frames = self.drives.feedback(k, q_meas, qd_meas)
+        for bus, can_id, data in (frames if inj is None else inj.feedback(k, frames)):
             self.hub.frame(bus, can_id, data, k)
         if self.on_cycle is not None:
             self.on_cycle(self, k)
@@ -283,7 +289,8 @@ class Rig:
                 continue
             self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client", d.bus,
                                  d.can_id, d.data))
-            self.drives.receive(d.bus, d.can_id, d.data)
+            if inj is None or inj.command(k, d.bus, d.can_id):
+                self.drives.receive(d.bus, d.can_id, d.data)
         try:
             state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
         except ModelError:
@@ -334,6 +341,8 @@ class Rig:
             ctl["q_fw"][k], ctl["qd_fw"][k] = tm.q, tm.qd
             status[k], state[k], reason = tm.core_status, tm.state, tm.reason
             armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
+            if self.inject is not None:
+                self.inject.after(self, k, tm)
             ctl["tau_drive"][k] = self.drives.apply(T)
             plant.set_torque(self.drives.tau)
             plant.step(T)

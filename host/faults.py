@@ -1,0 +1,501 @@
+"""The fault matrix (docs/faults.md): named, parameterised faults × controllers, each with the
+reaction it must provoke, run through the rig (the real firmware, its bus and the plant FMU).
+
+A fault acts on one layer:
+  plant  the FMU's parameters or inputs (model mismatch, coarse quantisation, the payload
+         dropped, a tip wrench impulse, more delay)
+  bus    the CAN frames between the drives and the firmware (loss, jitter, an encoder glitch
+         or a stuck encoder in the feedback frame, a drive that stops answering, a lower
+         torque limit in the drives)
+  link   the host's side of the link (the setpoint stream stopped, a NaN setpoint, forged and
+         replayed commands)
+
+Expected reactions:
+  track      tracking goes on; the error's peak stays within TRACK_PEAK of the fault-free run's
+             peak (plus TRACK_FLOOR), and the supervisor does not trip
+  hold       the firmware goes to HOLD (its watchdog, or the host supervisor's hold)
+  compliant  the supervisor's collision watch pins κ to κ_min and holds
+  fault      the firmware latches FAULT (safe torques)
+Each cell also reports whether a limit was crossed (position, velocity, torque), whether a NaN
+reached the log, and how many cycles the log is missing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EXPECTATIONS = ("track", "hold", "compliant", "fault")
+TRACK_PEAK = 3.0      # × the fault-free peak error ...
+TRACK_FLOOR = 2e-3    # ... + 2 mrad: "keep tracking with a stated degradation"
+FAULT_AT = 0.4        # s into the motion, every fault starts here
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scenario. `expected` is one of EXPECTATIONS, or {controller: expectation} where a
+    controller differs (PD+FF has no d̂, so no collision watch)."""
+
+    name: str
+    layer: str
+    doc: str
+    expected: str | dict
+    plant: dict = field(default_factory=dict)        # per-run FMU parameters
+    events: tuple = ()                               # (seconds after FAULT_AT, input, value)
+    bus: dict = field(default_factory=dict)          # BusInjector settings
+    link: dict = field(default_factory=dict)         # LinkInjector settings
+
+    def expectation(self, controller: str) -> str:
+        return self.expected.get(controller, self.expected.get("*", "track")) \
+            if isinstance(self.expected, dict) else self.expected
+
+
+def catalogue(robot) -> tuple[Fault, ...]:
+    """The matrix's faults for `robot`, sized from it (torque limits, joints)."""
+    n = robot.n
+    j = min(2, n - 1)  # the elbow on the default arm: the joint the paper shows most
+    return (
+        Fault("can_loss_random", "bus", "1 % of all frames lost, both directions, at random",
+              "track", bus={"loss": 0.01}),
+        Fault("can_loss_burst", "bus", "every frame lost for 20 ms (a bus-off and recovery)",
+              "hold", bus={"burst": 0.020}),
+        Fault("delay_jitter", "bus", "feedback frames late by 0 or 1 cycle at random, and a "
+              "second step of measurement delay in the plant", "track",
+              plant={"delay_steps": 2}, bus={"jitter": 1}),
+        Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 50 mrad for one "
+              "cycle", "track", bus={"glitch_joint": j, "glitch": 0.05, "glitch_cycles": 1}),
+        Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
+              "hold", bus={"stuck_joint": j}),
+        Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
+              plant={"encoder_resolution": 2 * np.pi / 4096}),
+        Fault("drive_silent", "bus", f"drive {j + 1} stops answering (no feedback, commands "
+              "ignored)", "fault", bus={"silent_joint": j}),
+        Fault("host_link_loss", "link", "the setpoint stream stops", "hold",
+              link={"stop_stream": True}),
+        Fault("forged_commands", "link", "DISARM, a controller change and a PARAM_SET sent "
+              "unsigned, wrongly signed and replayed", "track", link={"forge": True}),
+        Fault("nan_setpoint", "link", "one setpoint with a NaN", "fault",
+              link={"nan_joint": j}),
+        Fault("torque_saturation", "bus", "the drives clip at 60 % of their torque limit",
+              "track", bus={"limit_scale": 0.6}),
+        Fault("payload_drop", "plant", "the 1 kg payload released while moving", "track",
+              events=((0.0, "payload_attached", False),)),
+        Fault("collision", "plant", "a 40 N push at the tip for 50 ms", {"pd": "track",
+              "*": "compliant"}, events=((0.0, "wrench", (40.0, 0, 0, 0, 0, 0)),
+                                         (0.05, "wrench", (0.0,) * 6))),
+        Fault("model_mismatch", "plant", "link masses +50 %, friction ×3", "track",
+              plant={"mass_scale": [1.5] * n, "coulomb_scale": 3.0, "viscous_scale": 3.0}),
+    )
+
+
+@dataclass
+class Cell:
+    """One fault × controller: what was expected, what happened."""
+
+    fault: str
+    controller: str
+    expected: str
+    reaction: str
+    peak_e: float
+    limit_crossed: list
+    nan: bool
+    samples_lost: int
+    detail: str = ""
+    baseline_peak_e: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return (self.reaction == self.expected and not self.limit_crossed and not self.nan
+                and self.samples_lost == 0)
+
+
+def markdown(cells: list[Cell], settings: dict) -> str:
+    """The matrix as a Markdown table: a row per fault, a column per controller."""
+    faults = list(dict.fromkeys(c.fault for c in cells))
+    controllers = list(dict.fromkeys(c.controller for c in cells))
+    by = {(c.fault, c.controller): c for c in cells}
+    head = "| fault | " + " | ".join(controllers) + " |"
+    rows = [head, "|" + "---|" * (len(controllers) + 1)]
+    for f in faults:
+        out = []
+        for c in controllers:
+            cell = by.get((f, c))
+            if cell is None:
+                out.append("–")
+                continue
+            mark = "✓" if cell.ok else "✗"
+            text = f"{mark} {cell.reaction}"
+            if cell.reaction != cell.expected:
+                text += f" (expected {cell.expected})"
+            text += f", peak {cell.peak_e * 1e3:.2f} mrad"
+            if cell.limit_crossed:
+                text += ", crossed " + "/".join(cell.limit_crossed)
+            if cell.nan:
+                text += ", NaN"
+            if cell.samples_lost:
+                text += f", {cell.samples_lost} lost"
+            out.append(text)
+        rows.append(f"| {f} | " + " | ".join(out) + " |")
+    ok = sum(c.ok for c in cells)
+    lines = [f"{ok} of {len(cells)} cells as expected; "
+             + ", ".join(f"{k} {v}" for k, v in settings.items() if not isinstance(v, dict)),
+             "", *rows]
+    return "\n".join(lines) + "\n"
+
+
+def heatmap(cells: list[Cell], path) -> None:
+    """peak |e| per cell, log colour scale, ✓/✗ written in each."""
+    from .figures import LABELS, _plt
+
+    plt = _plt()
+    faults = list(dict.fromkeys(c.fault for c in cells))
+    controllers = list(dict.fromkeys(c.controller for c in cells))
+    by = {(c.fault, c.controller): c for c in cells}
+    grid = np.full((len(faults), len(controllers)), np.nan)
+    for i, f in enumerate(faults):
+        for k, c in enumerate(controllers):
+            if (f, c) in by:
+                grid[i, k] = max(by[(f, c)].peak_e, 1e-6) * 1e3
+    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(controllers), 0.9 + 0.42 * len(faults)))
+    from matplotlib.colors import LogNorm
+
+    im = ax.imshow(grid, cmap="viridis", norm=LogNorm(), aspect="auto")
+    for i, f in enumerate(faults):
+        for k, c in enumerate(controllers):
+            cell = by.get((f, c))
+            if cell is not None:
+                ax.text(k, i, ("✓ " if cell.ok else "✗ ") + cell.reaction, ha="center",
+                        va="center", fontsize=7, color="w" if cell.ok else "r")
+    ax.set_xticks(range(len(controllers)), [LABELS.get(c, c) for c in controllers])
+    ax.set_yticks(range(len(faults)), faults, fontsize=8)
+    fig.colorbar(im, ax=ax, label="peak |e| after the fault (mrad)")
+    ax.set_title("fault matrix: reaction (✓ as expected) and peak error", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# -- injection in the rig ------------------------------------------------------------------------
+class Injector:
+    """A fault at the rig's seams (host/rig.py `Rig.inject`): which setpoints are sent and
+    with what values, which feedback frames reach the firmware, which command frames reach the
+    drives, and after each cycle (forged messages, the drives' limit, the host supervisor and
+    its reaction). `k_fault`: the cycle the fault starts at."""
+
+    def __init__(self, fault: Fault, k_fault: int, rate: float, defn, db, supervisor,
+                 seed: int = 0):
+        self.f, self.k0, self.rate, self.defn = fault, k_fault, rate, defn
+        self.rng = np.random.default_rng(seed)
+        self.sup = supervisor
+        self.fb_ids = defn.ids("fb")
+        self.joint_of = {f.can_id: f.joint for f in defn.frames if f.joint >= 0}
+        self.fb_msg = [db.get_message_by_name(f"FB_J{j + 1}") for j in range(defn.n)]
+        self.held: list = []          # feedback frames held back a cycle (jitter)
+        self.stuck_at: float | None = None
+        self.ramp = None              # the supervisor's stop: (q, qd, qdd) rows from its cycle
+        self.ramp_k = 0
+        self.fw_states: list[int] = []
+        self.reasons: list[int] = []
+        self.reaction_k: int | None = None
+        self.trip = None
+        self.dropped = 0
+        self.forged_sent = 0
+        self.rejected_before: dict | None = None
+        self.rejected_after: dict | None = None
+        bus = fault.bus
+        self.burst = (k_fault, k_fault + int(round(bus.get("burst", 0.0) * rate)))
+
+    def _active(self, k: int) -> bool:
+        return k >= self.k0
+
+    # -- the seams ----------------------------------------------------------------------------
+    def setpoint(self, k: int) -> bool:
+        return not (self.f.link.get("stop_stream") and self._active(k))
+
+    def setpoint_values(self, k: int, q, qd, qdd):
+        if self.ramp is not None:
+            i = min(k - self.ramp_k, len(self.ramp[0]) - 1)
+            return self.ramp[0][i], self.ramp[1][i], self.ramp[2][i]
+        j = self.f.link.get("nan_joint")
+        if j is not None and k == self.k0:
+            q = np.array(q, dtype=float)
+            q[j] = np.nan
+        if self.sup is not None:
+            self.sup.setpoint_sent(q, qd)
+        return q, qd, qdd
+
+    def _lost(self, k: int) -> bool:
+        if not self._active(k):
+            return False
+        if self.burst[0] <= k < self.burst[1]:
+            return True
+        p = self.f.bus.get("loss", 0.0)
+        return p > 0 and self.rng.random() < p
+
+    def feedback(self, k: int, frames: list) -> list:
+        bus = self.f.bus
+        out = []
+        late, self.held = self.held, []
+        for bus_i, can_id, data in frames:
+            j = self.joint_of.get(can_id)
+            if self._active(k) and j is not None and j == bus.get("silent_joint"):
+                continue
+            if can_id in self.fb_ids and self._active(k):
+                data = self._encoder(k, j, data)
+            if self._lost(k):
+                self.dropped += 1
+                continue
+            if bus.get("jitter") and self._active(k) and self.rng.random() < 0.5:
+                self.held.append((bus_i, can_id, data))
+                continue
+            out.append((bus_i, can_id, data))
+        return late + out   # a late frame arrives before the cycle's own: the newer wins
+
+    def _encoder(self, k: int, j: int, data: bytes) -> bytes:
+        bus = self.f.bus
+        glitch = j == bus.get("glitch_joint") and k < self.k0 + bus.get("glitch_cycles", 1)
+        stuck = j == bus.get("stuck_joint")
+        if not (glitch or stuck):
+            return data
+        msg = self.fb_msg[j]
+        values = msg.decode(data, decode_choices=False, scaling=True)
+        if stuck:
+            if self.stuck_at is None:
+                self.stuck_at = values["Position"]
+            values["Position"] = self.stuck_at
+            values["Velocity"] = 0.0
+        else:
+            values["Position"] += bus["glitch"]
+        return msg.encode(values)
+
+    def command(self, k: int, bus_i: int, can_id: int) -> bool:
+        j = self.joint_of.get(can_id)
+        if self._active(k) and j is not None and j == self.f.bus.get("silent_joint"):
+            return False
+        if self._lost(k):
+            self.dropped += 1
+            return False
+        return True
+
+    def after(self, rig, k: int, state) -> None:
+        from .supervisor import RUNNING, stop_ramp
+
+        self.fw_states.append(int(state.state))
+        self.reasons.append(int(state.reason))
+        if k == self.k0:
+            if "limit_scale" in self.f.bus:
+                rig.drives.limit = rig.drives.limit * self.f.bus["limit_scale"]
+            if self.f.link.get("forge"):
+                self.rejected_before = dict(rig.link.rejected)
+                self._forge(rig)
+        if k == self.k0 + 2 and self.f.link.get("forge"):
+            self.rejected_after = dict(rig.link.rejected)
+        sup = self.sup
+        if sup is None:
+            return
+        now = k / self.rate
+        if sup.state != RUNNING and state.state == 3 and sup.trip is None:
+            sup.go(RUNNING, "firmware TRACKING", now, k)
+        trip = sup.observe(state, now)
+        if trip is None or not self._active(k):
+            return
+        self.trip, self.reaction_k = trip, k
+        if trip.reaction == "stop":
+            self.ramp = stop_ramp(state.q, state.qd, sup.decel, self.rate,
+                                  hold_cycles=int(2 * self.rate))
+            self.ramp_k = k + 1
+        elif trip.reaction == "hold":
+            rig.command("hold")
+        else:
+            rig.command("compliant", 1)
+
+    def _forge(self, rig) -> None:
+        """DISARM three ways the firmware must refuse: unsigned, signed with another key, and
+        signed with the right key but an old timestamp (a replay); and a forged PARAM_SET."""
+        from tvude.codegen.mavlink import FIRMWARE_COMPID, FIRMWARE_SYSID
+
+        from .link import COMMANDS
+        from .mav import encoder
+
+        mav = rig.link.mav
+        cmd = getattr(mav, COMMANDS["disarm"][0])
+        wrong = bytes(reversed(rig.key))
+        for enc in (encoder(None), encoder(wrong), encoder(rig.key, timestamp=1)):
+            msgs = (mav.MAVLink_command_long_message(FIRMWARE_SYSID, FIRMWARE_COMPID, cmd, 0,
+                                                     0.0, 0, 0, 0, 0, 0, 0),
+                    mav.MAVLink_command_long_message(FIRMWARE_SYSID, FIRMWARE_COMPID,
+                                                     mav.ARM_CMD_SET_CONTROLLER, 0, 2.0, 0, 0,
+                                                     0, 0, 0, 0))
+            for m in msgs:
+                rig.link.conn.write(m.pack(enc))
+                self.forged_sent += 1
+
+    # -- what happened --------------------------------------------------------------------------
+    def reaction(self) -> str:
+        after = self.fw_states[self.k0:]
+        if 5 in after:
+            return "fault"
+        if self.trip is not None:
+            return {"stop": "stop", "hold": "hold", "compliant": "compliant"}[self.trip.reaction]
+        if 4 in after:
+            return "hold"
+        return "track"
+
+
+# -- the matrix ----------------------------------------------------------------------------------
+AFTER = 0.8  # s of the run after the fault starts
+SCENARIO = "static"  # moving, with the payload on (the payload can be dropped)
+
+
+def _plant_overrides(robot, fault: Fault) -> dict:
+    """The fault's FMU parameters; `<name>_scale` multiplies the nominal value of `<name>`."""
+    from tvude.fmu.plant import plant_values
+
+    nominal = plant_values(robot, dict(robot.config.sections.get("plant", {})))
+    out = {}
+    for key, value in fault.plant.items():
+        if key.endswith("_scale") and key[:-6] in nominal and key != "mass_scale":
+            out[key[:-6]] = np.asarray(nominal[key[:-6]], dtype=float) * value
+        else:
+            out[key] = value
+    return out
+
+
+def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
+             seed: int = 0, supervise: bool = True) -> tuple[Cell, object]:
+    """One fault × controller through the rig; `fault` None is the fault-free run."""
+    import tempfile
+    from pathlib import Path
+
+    import cantools
+    from tvude.codegen.bus import bus_definition, write_bus
+
+    from .cosim import Event, Setpoints
+    from .experiments import run_setup
+    from .plant import PlantFMU
+    from .rig import Rig, gain_changes
+    from .supervisor import Limits, Supervisor, supervisor_config
+
+    s = bench.settings
+    robot = bench.robot
+    sp, settle_steps, events, plant_params = run_setup(bench, SCENARIO)
+    k0 = settle_steps + int(round(FAULT_AT * s.rate))
+    K = min(len(sp.t), k0 + int(round(AFTER * s.rate)))
+    sp = Setpoints(sp.t[:K], sp.q[:K], sp.qd[:K], sp.qdd[:K])
+    none = Fault("none", "-", "no fault", "track")
+    f = fault or none
+    plant_params = dict(plant_params, **_plant_overrides(robot, f))
+    t0 = float(sp.t[k0])
+    events = list(events) + [Event(t0 + dt, name, value) for dt, name, value in f.events]
+    sup = Supervisor(Limits.of(robot), supervisor_config(
+        robot.config.sections.get("supervisor")), rate=s.rate) if supervise else None
+    defn = bus_definition(robot, s.rate)
+    with tempfile.TemporaryDirectory(prefix="tvude-faults-") as tmp:
+        write_bus(defn, tmp)
+        db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))
+        with PlantFMU(bench.fmu, plant_params, step=1.0 / s.rate) as plant, \
+                Rig(defn, db, plant, list(firmware_cmd)) as rig:
+            plant.set_input("payload_attached", s.payload > 0)
+            inj = Injector(f, k0, s.rate, defn, db, sup, seed)
+            rig.inject = inj
+            kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
+            run = rig.run(controller, sp, events, **kw)
+    return _cell(robot, f, controller, run, inj, k0, baseline), run
+
+
+def _takes_gains(rig) -> bool:
+    import inspect
+
+    return "gains" in inspect.signature(rig.run).parameters
+
+
+def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
+          baseline: float | None) -> Cell:
+    sig = run.signals
+    q, q_des = sig["q"], sig["q_des"]
+    end = inj.reaction_k if inj.reaction_k is not None else len(q)
+    fw = np.asarray(inj.fw_states)
+    left = np.flatnonzero(fw[k0:] != 3)   # the firmware left TRACKING
+    if len(left):
+        end = min(end, k0 + int(left[0]))
+    window = slice(k0, max(end, k0 + 1))
+    e = np.abs(q[window] - q_des[window])
+    peak = float(np.nanmax(e)) if e.size else 0.0
+    crossed = []
+    lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
+    if ((q < lo) | (q > hi)).any():
+        crossed.append("position")
+    if (np.abs(sig["qd"]) > np.asarray(robot.qd_max)).any():
+        crossed.append("velocity")
+    if (np.abs(sig["tau"]) > np.asarray(robot.tau_max) * (1 + 1e-6)).any():
+        crossed.append("torque")
+    nan = not all(np.isfinite(sig[k]).all() for k in ("q", "qd", "tau_applied", "tau",
+                                                       "tau_drive"))
+    # what a stopped arm did after the reaction: how far it moved from where it was
+    drift = 0.0
+    if end < len(q):
+        drift = float(np.abs(q[end:] - q[end]).max())
+    reaction = inj.reaction()
+    expected = f.expectation(controller)
+    if reaction == "track" and baseline is not None and \
+            peak > TRACK_PEAK * baseline + TRACK_FLOOR:
+        reaction = "degraded"
+    detail = []
+    if inj.trip is not None:
+        detail.append(f"supervisor {inj.trip.watch}: {inj.trip.cause}")
+    reasons = np.bitwise_or.reduce(np.asarray(inj.reasons[k0:], dtype=np.int64) & 0xFF) \
+        if len(inj.reasons) > k0 else 0
+    if reasons:
+        from .supervisor import reason_text
+
+        detail.append(f"firmware {reason_text(int(reasons))}")
+    if inj.rejected_after is not None:
+        got = {k: inj.rejected_after.get(k, 0) - (inj.rejected_before or {}).get(k, 0)
+               for k in inj.rejected_after}
+        detail.append("rejected " + ", ".join(f"{k} {v}" for k, v in got.items() if v))
+    if inj.dropped:
+        detail.append(f"{inj.dropped} frames dropped")
+    if end < len(q):
+        detail.append(f"reacted {end - k0} cycles after the fault; then moved "
+                      f"{drift * 1e3:.2f} mrad")
+    lost = int(len(q) - len(inj.fw_states))
+    return Cell(f.name, controller, expected, reaction, peak, crossed, nan, lost,
+                "; ".join(detail), baseline)
+
+
+def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
+               progress=None, seed: int = 0) -> tuple[list[Cell], dict]:
+    """Every fault (or those `names`) × controller, after a fault-free run per controller
+    (the track criterion's reference)."""
+    from .experiments import prepare
+
+    faults = catalogue(robot)
+    if names:
+        known = {f.name: f for f in faults}
+        bad = [x for x in names if x not in known]
+        if bad:
+            from tvude.codegen.errors import ModelError
+
+            raise ModelError(f"--fault {bad[0]}: unknown (known: {', '.join(known)})")
+        faults = tuple(known[x] for x in names)
+    bench = prepare(robot, [SCENARIO], list(controllers), settings, work)
+    cells: list[Cell] = []
+    total = len(controllers) * (len(faults) + 1)
+    done = 0
+    for c in controllers:
+        base, _ = run_cell(bench, None, c, firmware_cmd, None, seed)
+        done += 1
+        if progress:
+            progress(f"none/{c}", done / total)
+        for f in faults:
+            cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
+            cells.append(cell)
+            done += 1
+            if progress:
+                progress(f"{f.name}/{c}", done / total)
+    s = bench.settings
+    meta = {"rate_hz": s.rate, "delay_steps": s.delay_steps, "scenario": SCENARIO,
+            "fault_at_s": FAULT_AT, "after_s": AFTER, "track_peak_factor": TRACK_PEAK,
+            "track_floor_rad": TRACK_FLOOR, "robot": robot.name, "seed": seed}
+    return cells, meta

@@ -68,6 +68,8 @@ def variables(robot: Robot, values: dict) -> list[Var]:
             out.append(Var(p.name, kind, "parameter", p.unit, values[p.name], p.doc,
                            p.name.upper(), int(p.check)))
     per_joint("tau", "Real", "input", "N.m", np.zeros(n), "commanded joint torque")
+    per_joint("brake", "Boolean", "input", "", np.zeros(n, dtype=bool),
+              "1: the joint's holding brake engaged (a friction torque up to brake_torque)")
     out.append(Var("payload_attached", "Boolean", "input", "", True,
                    "1: the payload is fixed to the tip", "PAYLOAD_ATTACHED"))
     for axis, unit, what in (("fx", "N", "force"), ("fy", "N", "force"), ("fz", "N", "force"),

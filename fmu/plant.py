@@ -162,6 +162,7 @@ def build_plant(robot: Robot) -> PlantFunctions:
 # -- the plant's parameters ------------------------------------------------------------------
 
 MAX_DELAY = 16
+BRAKE_FRACTION = 1.5  # a holding brake is rated above the drive's peak torque (docs/plant.md)
 ENCODER_BITS = 19  # absolute encoders
 # Default perturbation of the true arm against the nominal model (docs/plant.md): a few to
 # tens of per cent, as a CAD model and a rough friction identification would miss it; cycled
@@ -222,6 +223,9 @@ PLANT_PARAMS = ParamTable((
           _cycled("viscous_scale", "viscous"), **_J, **_FIXED),
     Param("tau_max", "N.m", Check.POS, "drive torque limit (saturation)", _nominal("tau_max"),
           **_J, **_FIXED),
+    Param("brake_torque", "N.m", Check.NONNEG, "holding brake's torque while the `brake` input "
+          "is on (0: no brake)", lambda robot: BRAKE_FRACTION * _robot_value(robot, "tau_max"),
+          **_J, **_FIXED, mav_id="brake_tau"),
     Param("encoder_resolution", "rad", Check.NONNEG, "position quantum of the encoder (0: none)",
           2 * np.pi / 2**ENCODER_BITS, **_J, **_FIXED, mav_id="encoder_res"),
     Param("noise_q", "rad", Check.NONNEG, "position noise, standard deviation", 2e-6, **_J,

@@ -11,8 +11,9 @@ Faults latch (torque off, the bit set) until the drive is enabled again:
   STOPPED   a STOP frame on the drive's bus (it also disables the drive)
   OVERTEMP  the winding temperature (a first-order thermal model of I²R heating) above limit
   INTERNAL  injected by a test (`inject_fault`): the drive's own fault
-A drive starts disabled (torque off; STATUS's state byte without ENABLED), as a real drive
-does at power-up; LIMITED in the state byte says its last command was clipped.
+A drive starts disabled (torque off, its holding brake engaged; STATUS's state byte without
+ENABLED), as a real drive does at power-up; whenever it is not running (disabled or faulted)
+its brake holds the joint (`brakes`, the plant FMU's `brake` input); LIMITED in the state byte says its last command was clipped.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ class DriveModel:
     thermal_capacity: float = 50.0  # J/K
     ambient: float = 25.0           # °C
     temperature_limit: float = 90.0  # °C: OVERTEMP above
+    brake: bool = True              # a holding brake, engaged while the drive is not running
 
 
 class DriveEmulator:
@@ -108,6 +110,11 @@ class DriveEmulator:
 
     def running(self) -> np.ndarray:
         return self.enabled & (self.faults & FAULT_MASK == 0)
+
+    def brakes(self) -> np.ndarray:
+        """The holding brakes (the plant's `brake` input): engaged while a drive is disabled
+        or faulted, as a real joint's spring-applied brake is when its drive drops torque."""
+        return ~self.running() if self.model.brake else np.zeros(self.defn.n, dtype=bool)
 
     def apply(self, dt: float) -> np.ndarray:
         """End of a cycle: the torques the drives apply over the next `dt` (returned)."""

@@ -60,9 +60,9 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "track", bus={"loss": 0.01}),
         Fault("can_loss_burst", "bus", "every frame lost for 20 ms (a bus-off and recovery)",
               "hold", bus={"burst": 0.020}),
-        Fault("delay_jitter", "bus", "feedback frames late by 0 or 1 cycle at random, and a "
+        Fault("delay_jitter", "bus", "5 % of the feedback frames a cycle late, and a "
               "second step of measurement delay in the plant", "track",
-              plant={"delay_steps": 2}, bus={"jitter": 1}),
+              plant={"delay_steps": 2}, bus={"jitter": 0.05}),
         Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 50 mrad for one "
               "cycle", "track", bus={"glitch_joint": j, "glitch": 0.05, "glitch_cycles": 1}),
         Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
@@ -81,9 +81,9 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "track", bus={"limit_scale": 0.6}),
         Fault("payload_drop", "plant", "the 1 kg payload released while moving", "track",
               events=((0.0, "payload_attached", False),)),
-        Fault("collision", "plant", "a 40 N push at the tip for 50 ms", {"pd": "track",
-              "*": "compliant"}, events=((0.0, "wrench", (40.0, 0, 0, 0, 0, 0)),
-                                         (0.05, "wrench", (0.0,) * 6))),
+        Fault("collision", "plant", "a 40 N push down at the tip for 50 ms", {"pd": "track",
+              "*": "compliant"}, events=((0.0, "wrench_fz", -40.0),
+                                         (0.05, "wrench_fz", 0.0))),
         Fault("model_mismatch", "plant", "link masses +50 %, friction ×3", "track",
               plant={"mass_scale": [1.5] * n, "coulomb_scale": 3.0, "viscous_scale": 3.0}),
     )
@@ -246,7 +246,7 @@ class Injector:
             if self._lost(k):
                 self.dropped += 1
                 continue
-            if bus.get("jitter") and self._active(k) and self.rng.random() < 0.5:
+            if bus.get("jitter") and self._active(k) and self.rng.random() < bus["jitter"]:
                 self.held.append((bus_i, can_id, data))
                 continue
             out.append((bus_i, can_id, data))

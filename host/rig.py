@@ -330,6 +330,7 @@ class Rig:
         state = np.zeros(K, dtype=np.uint8)
         next_event, stride = 0, max(1, K // 100)
         armed, reason = False, 0
+        brakes_on = None
         i_q, i_qd = PLANT_SIGNALS.index("q_meas"), PLANT_SIGNALS.index("qd_meas")
         for k in range(K):
             while next_event < len(events) and events[next_event].time <= setpoints.t[k] + 1e-12:
@@ -360,6 +361,10 @@ class Rig:
             if self.inject is not None:
                 self.inject.after(self, k, tm)
             ctl["tau_drive"][k] = self.drives.apply(T)
+            brakes = self.drives.brakes()
+            if brakes_on is None or (brakes != brakes_on).any():
+                plant.set_input("brake", brakes)
+                brakes_on = brakes
             plant.set_torque(self.drives.tau)
             plant.step(T)
             if progress is not None and k % stride == 0:

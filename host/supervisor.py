@@ -297,7 +297,8 @@ class Supervisor:
             return self._trip("collision", "d̂ jumped on " + ", ".join(
                 f"{self.lim.names[i]} ({self.collision.residual[i]:.2f} N·m > "
                 f"{self.collision.threshold[i]:.2f})" for i in over[:3]), s.cycle, now)
-        faults = [int(b) for b in np.asarray(getattr(s, "drive_faults", []) or [])[:n]]
+        df = getattr(s, "drive_faults", None)
+        faults = [] if df is None else [int(b) for b in np.asarray(df)[:n]]
         if any(faults):
             j = next(i for i, b in enumerate(faults) if b)
             return self._trip("drive", f"drive {self.lim.names[j]} reports faults "

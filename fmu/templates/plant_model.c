@@ -242,6 +242,21 @@ static void read_inputs(ModelData *m) {
     }
     for (k = 0; k < 6; ++k) m->wrench[k] = m->r[R_WRENCH + k];
     m->att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
+    for (k = 0; k < N; ++k) { /* a brake is Coulomb friction: it slips, then holds */
+        const double joint = m->b[B_FRICTION] ? m->r[R_COULOMB + k] : 0;
+        m->fric[k] = joint + (m->b[B_BRAKE + k] ? m->r[R_BRAKE_TORQUE + k] : 0);
+        if (m->b[B_BRAKE + k] && m->qd[k] == 0) m->lock[k] = 1; /* at rest: held at once */
+    }
+}
+
+/* stick-slip logic runs with friction on, or any brake engaged */
+static int sticking(const ModelData *m) {
+    int k;
+    if (m->b[B_FRICTION]) return 1;
+    for (k = 0; k < N; ++k) {
+        if (m->b[B_BRAKE + k]) return 1;
+    }
+    return 0;
 }
 
 int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
@@ -305,7 +320,7 @@ int model_do_step(ModelData *m, double time, double h, const ModelLog *log) {
     memcpy(qd0, m->qd, sizeof qd0);
     memcpy(lock0, m->lock, sizeof lock0);
     memcpy(dir0, m->dir, sizeof dir0);
-    for (s = 0; s < steps; ++s) internal_step(m, m->b[B_FRICTION] != 0);
+    for (s = 0; s < steps; ++s) internal_step(m, sticking(m));
     for (k = 0; k < N; ++k) {
         if (!isfinite(m->q[k]) || !isfinite(m->qd[k])) {
             memcpy(m->q, q0, sizeof q0);

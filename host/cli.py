@@ -172,6 +172,49 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tvude.host import faults
+    from tvude.host.experiments import Settings
+    from tvude.host.progress import Progress
+    from tvude.host.rig import firmware_command
+
+    if args.via != "sil":
+        raise ModelError("tvude faults runs through the rig: --via sil (the firmware's "
+                         "watchdog and the bus are what most faults test)")
+    robot = _robot(args)
+    controllers = [c.strip() for c in args.controller.split(",") if c.strip()]
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad:
+        raise ModelError(f"--controller {bad[0]}: choose from {', '.join(CONTROLLERS)}")
+    out = Path(args.out)
+    if args.firmware:
+        cmd = firmware_command(args.firmware)
+    else:   # the unix firmware of this arm, rate and delay, built once into the output folder
+        from tvude.codegen.bus import bus_definition
+        from tvude.codegen.gains import controller_gains
+        from tvude.firmware.build import build_firmware
+
+        stab = _stability(args, robot)
+        fw_dir = out / "build" / "firmware"
+        exe = fw_dir / "micropython"
+        if not exe.is_file():
+            print(f"tvude faults: building the unix firmware into {fw_dir} ...", file=sys.stderr)
+            build_firmware(robot, controller_gains(robot, stab), "unix", fw_dir,
+                           bus=bus_definition(robot, stab.rate), gain_form=stab.gain_form,
+                           stability=stab)
+        cmd = [str(exe), "-m", "main"]
+    names = [x.strip() for x in args.fault.split(",")] if args.fault else None
+    settings = Settings(rate=args.rate, delay_steps=args.delay_steps, margin=args.margin)
+    cells, meta = faults.run_matrix(robot, controllers, settings, out / "build", cmd, names,
+                                    progress=Progress())
+    written = faults.write_outputs(cells, meta, out, args.json)
+    print(faults.markdown(cells, meta))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0 if all(c.ok for c in cells) else 1
+
+
 def cmd_firmware_build(args: argparse.Namespace) -> int:
     from tvude.codegen.bus import bus_definition
     from tvude.codegen.gains import controller_gains
@@ -291,6 +334,20 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default: any free port)")
     _add_robot_args(ex)
     ex.set_defaults(func=cmd_experiment)
+    fl = sub.add_parser("faults", help="the fault matrix: faults × controllers through the rig, "
+                        "each reaction checked (docs/faults.md); exits 1 if a cell is not as "
+                        "expected")
+    fl.add_argument("--controller", default=",".join(REPORT_ORDER),
+                    help=f"comma-separated: {', '.join(CONTROLLERS)} (default: all three)")
+    fl.add_argument("--fault", default=None, help="comma-separated fault names (default: all)")
+    fl.add_argument("--via", choices=("sil",), default="sil", help="sil: the firmware in the rig")
+    fl.add_argument("--firmware", default=None, help="the firmware's command line (default: "
+                    "build the unix firmware into OUT/build/firmware)")
+    fl.add_argument("--out", default="out/faults", help="output folder")
+    fl.add_argument("--json", default=None, help="also write the matrix JSON here")
+    _add_stability_args(fl, rate_default=1000.0)
+    _add_robot_args(fl)
+    fl.set_defaults(func=cmd_faults)
     run = sub.add_parser("run", help="run a task on the arm (or the rig): arm, stream, "
                          "supervise, log (docs/run.md)")
     run.add_argument("--sil", action="store_true", help="start the rig and run against it "

@@ -13,7 +13,8 @@ Faults latch (torque off, the bit set) until the drive is enabled again:
   INTERNAL  injected by a test (`inject_fault`): the drive's own fault
 A drive starts disabled (torque off, its holding brake engaged; STATUS's state byte without
 ENABLED), as a real drive does at power-up; whenever it is not running (disabled or faulted)
-its brake holds the joint (`brakes`, the plant FMU's `brake` input); LIMITED in the state byte says its last command was clipped.
+its brake holds the joint (`brakes`, the plant FMU's `brake` input); LIMITED in the state
+byte says its last command was clipped.
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ A fault acts on one layer:
          replayed commands)
 
 Expected reactions:
-  track      tracking goes on; the error's peak stays within TRACK_PEAK of the fault-free run's
-             peak (plus TRACK_FLOOR), and the supervisor does not trip
+  track      tracking goes on: the firmware stays TRACKING, the supervisor does not trip, and
+             the error's peak stays below TRACK_FRACTION of the supervisor's tracking bound
+             e_max (the table also gives it against the fault-free run's peak)
   hold       the firmware goes to HOLD (its watchdog, or the host supervisor's hold)
   compliant  the supervisor's collision watch pins κ to κ_min and holds
   fault      the firmware latches FAULT (safe torques)
@@ -27,8 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 EXPECTATIONS = ("track", "hold", "compliant", "fault")
-TRACK_PEAK = 3.0      # × the fault-free peak error ...
-TRACK_FLOOR = 2e-3    # ... + 2 mrad: "keep tracking with a stated degradation"
+TRACK_FRACTION = 0.5  # of the supervisor's e_max: "keep tracking with a stated degradation"
 FAULT_AT = 0.4        # s into the motion, every fault starts here
 
 
@@ -58,8 +58,11 @@ def catalogue(robot) -> tuple[Fault, ...]:
     return (
         Fault("can_loss_random", "bus", "1 % of all frames lost, both directions, at random",
               "track", bus={"loss": 0.01}),
-        Fault("can_loss_burst", "bus", "every frame lost for 20 ms (a bus-off and recovery)",
-              "hold", bus={"burst": 0.020}),
+        Fault("can_loss_burst", "bus", "every frame lost for 6 ms: longer than the firmware's "
+              "feedback bound (3 ms), shorter than the drives' command timeout (10 ms)", "hold",
+              bus={"burst": 0.006}),
+        Fault("bus_off", "bus", "every frame lost for 30 ms: the drives time out and brake",
+              "fault", bus={"burst": 0.030}),
         Fault("delay_jitter", "bus", "5 % of the feedback frames a cycle late, and a "
               "second step of measurement delay in the plant", "track",
               plant={"delay_steps": 2}, bus={"jitter": 0.05}),
@@ -129,6 +132,8 @@ def markdown(cells: list[Cell], settings: dict) -> str:
             if cell.reaction != cell.expected:
                 text += f" (expected {cell.expected})"
             text += f", peak {cell.peak_e * 1e3:.2f} mrad"
+            if cell.baseline_peak_e:
+                text += f" (×{cell.peak_e / cell.baseline_peak_e:.1f})"
             if cell.limit_crossed:
                 text += ", crossed " + "/".join(cell.limit_crossed)
             if cell.nan:
@@ -375,7 +380,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     from .experiments import run_setup
     from .plant import PlantFMU
     from .rig import Rig, gain_changes
-    from .supervisor import Limits, Supervisor, supervisor_config
+    from .supervisor import Limits, Supervisor, SupervisorConfig, supervisor_config
 
     s = bench.settings
     robot = bench.robot
@@ -401,7 +406,8 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
             rig.inject = inj
             kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
             run = rig.run(controller, sp, events, **kw)
-    return _cell(robot, f, controller, run, inj, k0, baseline), run
+    e_max = sup.cfg.e_max if sup is not None else SupervisorConfig().e_max
+    return _cell(robot, f, controller, run, inj, k0, baseline, e_max), run
 
 
 def _takes_gains(rig) -> bool:
@@ -411,7 +417,7 @@ def _takes_gains(rig) -> bool:
 
 
 def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
-          baseline: float | None) -> Cell:
+          baseline: float | None, e_max: float) -> Cell:
     sig = run.signals
     q, q_des = sig["q"], sig["q_des"]
     end = inj.reaction_k if inj.reaction_k is not None else len(q)
@@ -438,8 +444,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         drift = float(np.abs(q[end:] - q[end]).max())
     reaction = inj.reaction()
     expected = f.expectation(controller)
-    if reaction == "track" and baseline is not None and \
-            peak > TRACK_PEAK * baseline + TRACK_FLOOR:
+    if reaction == "track" and peak > TRACK_FRACTION * e_max:
         reaction = "degraded"
     detail = []
     if inj.trip is not None:
@@ -487,15 +492,46 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
         base, _ = run_cell(bench, None, c, firmware_cmd, None, seed)
         done += 1
         if progress:
-            progress(f"none/{c}", done / total)
+            progress(f"fault-free/{c} ({done}/{total})", 1.0)
         for f in faults:
             cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
             cells.append(cell)
             done += 1
             if progress:
-                progress(f"{f.name}/{c}", done / total)
+                progress(f"{f.name}/{c} ({done}/{total}): {cell.reaction}"
+                         + ("" if cell.ok else f" ✗ expected {cell.expected}"), 1.0)
     s = bench.settings
     meta = {"rate_hz": s.rate, "delay_steps": s.delay_steps, "scenario": SCENARIO,
-            "fault_at_s": FAULT_AT, "after_s": AFTER, "track_peak_factor": TRACK_PEAK,
-            "track_floor_rad": TRACK_FLOOR, "robot": robot.name, "seed": seed}
+            "fault_at_s": FAULT_AT, "after_s": AFTER, "track_fraction_of_e_max": TRACK_FRACTION,
+            "robot": robot.name, "seed": seed}
     return cells, meta
+
+
+def write_outputs(cells: list[Cell], meta: dict, out, json_path=None) -> list:
+    """faults.json, faults.md and faults.png in `out` (and the JSON at `json_path`): each
+    written whole to a temporary name, then renamed."""
+    import json
+    import os
+    from dataclasses import asdict
+    from pathlib import Path
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"cells": [dict(asdict(c), ok=c.ok) for c in cells], "settings": meta}
+    text = json.dumps(doc, indent=2) + "\n"
+    written = []
+    for path, body in ((out / "faults.json", text), (out / "faults.md", markdown(cells, meta))):
+        tmp = path.with_suffix(path.suffix + ".part")
+        tmp.write_text(body)
+        os.replace(tmp, path)
+        written.append(path)
+    tmp = out / "faults.part.png"
+    heatmap(cells, tmp)
+    os.replace(tmp, out / "faults.png")
+    written.append(out / "faults.png")
+    if json_path:
+        tmp = Path(str(json_path) + ".part")
+        tmp.write_text(text)
+        os.replace(tmp, json_path)
+        written.append(Path(json_path))
+    return written

@@ -23,10 +23,11 @@ def arg(name, default=None):
 
 sys.path.insert(0, arg("--lib", "."))
 sys.path.insert(0, arg("--app", "."))
+from array import array  # noqa: E402
+
 import fw_link  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
-from array import array  # noqa: E402
 
 host, port = arg("--rig").split(":")
 HUB = socket.getaddrinfo(host, int(port))[0][-1]

@@ -23,10 +23,10 @@ from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
 from tvude.codegen.mavlink import render_firmware_codec
 from tvude.codegen.model import load_robot
+from tvude.firmware.build import APP
 from tvude.host.cli import main
 from tvude.host.experiments import Settings, prepare, run_one
 from tvude.host.plant import PlantFMU
-from tvude.firmware.build import APP
 from tvude.host.rig import Rig, free_port, run_sil
 
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))

@@ -367,6 +367,12 @@ def _plant_overrides(robot, fault: Fault) -> dict:
     return out
 
 
+def fault_cycle(bench) -> int:
+    """The cycle of a cell's run (settle included) that every fault starts at."""
+    s = bench.settings
+    return int(round(s.settle * s.rate)) + int(round(FAULT_AT * s.rate))
+
+
 def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
              seed: int = 0, supervise: bool = True) -> tuple[Cell, object]:
     """One fault × controller through the rig; `fault` None is the fault-free run."""
@@ -384,8 +390,8 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
 
     s = bench.settings
     robot = bench.robot
-    sp, settle_steps, events, plant_params = run_setup(bench, SCENARIO)
-    k0 = settle_steps + int(round(FAULT_AT * s.rate))
+    sp, _, events, plant_params = run_setup(bench, SCENARIO)
+    k0 = fault_cycle(bench)
     K = min(len(sp.t), k0 + int(round(AFTER * s.rate)))
     sp = Setpoints(sp.t[:K], sp.q[:K], sp.qd[:K], sp.qdd[:K])
     none = Fault("none", "-", "no fault", "track")

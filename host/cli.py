@@ -208,7 +208,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
     names = [x.strip() for x in args.fault.split(",")] if args.fault else None
     settings = Settings(rate=args.rate, delay_steps=args.delay_steps, margin=args.margin)
     cells, meta = faults.run_matrix(robot, controllers, settings, out / "build", cmd, names,
-                                    progress=Progress())
+                                    progress=Progress(),
+                                    announce=lambda line: print(line, file=sys.stderr))
     written = faults.write_outputs(cells, meta, out, args.json)
     print(faults.markdown(cells, meta))
     print("wrote " + ", ".join(str(p) for p in written))

@@ -12,8 +12,8 @@ A fault acts on one layer:
 
 Expected reactions:
   track      tracking goes on: the firmware stays TRACKING, the supervisor does not trip, and
-             the error's peak stays below TRACK_FRACTION of the supervisor's tracking bound
-             e_max (the table also gives it against the fault-free run's peak)
+             the fault adds at most TRACK_FRACTION of the supervisor's tracking bound e_max to
+             the fault-free run's peak error (the table gives the ratio of the two peaks)
   hold       the firmware goes to HOLD (its watchdog, or the host supervisor's hold)
   compliant  the supervisor's collision watch pins κ to κ_min and holds
   fault      the firmware latches FAULT (safe torques)
@@ -66,8 +66,9 @@ def catalogue(robot) -> tuple[Fault, ...]:
         Fault("delay_jitter", "bus", "5 % of the feedback frames a cycle late, and a "
               "second step of measurement delay in the plant", "track",
               plant={"delay_steps": 2}, bus={"jitter": 0.05}),
-        Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 50 mrad for one "
-              "cycle", "track", bus={"glitch_joint": j, "glitch": 0.05, "glitch_cycles": 1}),
+        Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 20 mrad for one "
+              "cycle (below the tracking bound: nothing to detect, nothing may break)", "track",
+              bus={"glitch_joint": j, "glitch": 0.02, "glitch_cycles": 1}),
         Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
               "hold", bus={"stuck_joint": j}),
         Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
@@ -84,10 +85,15 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "track", bus={"limit_scale": 0.6}),
         Fault("payload_drop", "plant", "the 1 kg payload released while moving", "track",
               events=((0.0, "payload_attached", False),)),
-        Fault("collision", "plant", "a 40 N push down at the tip for 50 ms", {"pd": "track",
+        # PD+FF has no d̂: the push shows only as tracking error, ~20 N·m on the shoulder
+        # against K_p ≈ 80 N·m/rad, far past e_max, so its tracking watch holds
+        Fault("collision", "plant", "a 40 N push down at the tip for 50 ms", {"pd": "hold",
               "*": "compliant"}, events=((0.0, "wrench_fz", -40.0),
                                          (0.05, "wrench_fz", 0.0))),
-        Fault("model_mismatch", "plant", "link masses +50 %, friction ×3", "track",
+        # PD+FF's error from a model error is Δg/K_p: half the shoulder's gravity torque over
+        # K_p is above e_max, so its tracking watch holds; the UDEs estimate the difference
+        Fault("model_mismatch", "plant", "link masses +50 %, friction ×3",
+              {"pd": "hold", "*": "track"},
               plant={"mass_scale": [1.5] * n, "coulomb_scale": 3.0, "viscous_scale": 3.0}),
     )
 
@@ -450,7 +456,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         drift = float(np.abs(q[end:] - q[end]).max())
     reaction = inj.reaction()
     expected = f.expectation(controller)
-    if reaction == "track" and peak > TRACK_FRACTION * e_max:
+    if reaction == "track" and peak > (baseline or 0.0) + TRACK_FRACTION * e_max:
         reaction = "degraded"
     detail = []
     if inj.trip is not None:
@@ -476,7 +482,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
 
 
 def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
-               progress=None, seed: int = 0) -> tuple[list[Cell], dict]:
+               progress=None, announce=None, seed: int = 0) -> tuple[list[Cell], dict]:
     """Every fault (or those `names`) × controller, after a fault-free run per controller
     (the track criterion's reference)."""
     from .experiments import prepare
@@ -495,17 +501,26 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
     total = len(controllers) * (len(faults) + 1)
     done = 0
     for c in controllers:
+        label = f"fault-free/{c} (1/{total})"
+        if progress:
+            progress(label, 0.0)
         base, _ = run_cell(bench, None, c, firmware_cmd, None, seed)
         done += 1
         if progress:
-            progress(f"fault-free/{c} ({done}/{total})", 1.0)
+            progress(label, 1.0)
         for f in faults:
+            label = f"{f.name}/{c} ({done + 1}/{total})"
+            if progress:
+                progress(label, 0.0)
             cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
             cells.append(cell)
             done += 1
             if progress:
-                progress(f"{f.name}/{c} ({done}/{total}): {cell.reaction}"
-                         + ("" if cell.ok else f" ✗ expected {cell.expected}"), 1.0)
+                progress(label, 1.0)
+            if announce:
+                announce(f"    {cell.reaction}" + ("" if cell.ok else
+                                                   f"  ✗ expected {cell.expected}") +
+                         (f"  ({cell.detail})" if cell.detail else ""))
     s = bench.settings
     meta = {"rate_hz": s.rate, "delay_steps": s.delay_steps, "scenario": SCENARIO,
             "fault_at_s": FAULT_AT, "after_s": AFTER, "track_fraction_of_e_max": TRACK_FRACTION,

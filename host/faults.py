@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from tvude.codegen.errors import ModelError
 
 EXPECTATIONS = ("track", "hold", "compliant", "fault")
 TRACK_FRACTION = 0.5  # of the supervisor's e_max: "keep tracking with a stated degradation"
@@ -492,8 +493,6 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
         known = {f.name: f for f in faults}
         bad = [x for x in names if x not in known]
         if bad:
-            from tvude.codegen.errors import ModelError
-
             raise ModelError(f"--fault {bad[0]}: unknown (known: {', '.join(known)})")
         faults = tuple(known[x] for x in names)
     bench = prepare(robot, [SCENARIO], list(controllers), settings, work)
@@ -512,7 +511,11 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
             label = f"{f.name}/{c} ({done + 1}/{total})"
             if progress:
                 progress(label, 0.0)
-            cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
+            try:
+                cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
+            except ModelError as exc:   # the cell failed to run: recorded, the matrix goes on
+                cell = Cell(f.name, c, f.expectation(c), "error", float("nan"), [], False, -1,
+                            str(exc), base.peak_e)
             cells.append(cell)
             done += 1
             if progress:

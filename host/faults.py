@@ -78,7 +78,7 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "ignored)", "fault", bus={"silent_joint": j}),
         Fault("host_link_loss", "link", "the setpoint stream stops", "hold",
               link={"stop_stream": True}),
-        Fault("forged_commands", "link", "DISARM, a controller change and a PARAM_SET sent "
+        Fault("forged_commands", "link", "DISARM and a controller change, sent "
               "unsigned, wrongly signed and replayed", "track", link={"forge": True}),
         Fault("nan_setpoint", "link", "one setpoint with a NaN", "fault",
               link={"nan_joint": j}),

@@ -179,6 +179,7 @@ class Rig:
         self.telemetry_bad = 0
         self.cycle = 0
         self.on_cycle: Callable[[Rig, int], None] | None = None  # a test's hook, before SYNC
+        self.inject = None  # a fault injector (host/faults.py Injector): the seams below
 
     # -- the firmware process ----------------------------------------------------------------
     def start(self, timeout: float = 10.0) -> None:
@@ -264,7 +265,11 @@ class Rig:
         k = self.cycle
         if k % HEARTBEAT_CYCLES == 0:
             self.link.heartbeat(force=True)
-        self.link.send_setpoint(k, t, q_des, qd_des, qdd_des)
+        inj = self.inject
+        if inj is None or inj.setpoint(k):
+            sp = (q_des, qd_des, qdd_des) if inj is None else inj.setpoint_values(
+                k, q_des, qd_des, qdd_des)
+            self.link.send_setpoint(k, t, *sp)
         self._exchange(k, t, q_meas, qd_meas)
         try:
             state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
@@ -280,7 +285,9 @@ class Rig:
         self.cycle += 1
 
     def _exchange(self, k: int, t: float, q_meas, qd_meas) -> None:
-        for bus, can_id, data in self.drives.feedback(k, q_meas, qd_meas):
+        inj = self.inject
+        frames = self.drives.feedback(k, q_meas, qd_meas)
+        for bus, can_id, data in (frames if inj is None else inj.feedback(k, frames)):
             self.hub.frame(bus, can_id, data, k)
         if self.on_cycle is not None:
             self.on_cycle(self, k)
@@ -305,7 +312,8 @@ class Rig:
             if self.hub.keep_log:
                 self.hub.log.append((k, "fw" if addr == self.firmware_addr else "client",
                                      d.bus, d.can_id, d.data))
-            self.drives.receive(d.bus, d.can_id, d.data)
+            if inj is None or inj.command(k, d.bus, d.can_id):
+                self.drives.receive(d.bus, d.can_id, d.data)
 
     def _check_gains(self, gains: dict[str, float]) -> None:
         for pid, value in gains.items():
@@ -339,6 +347,7 @@ class Rig:
         state = np.zeros(K, dtype=np.uint8)
         next_event, stride = 0, max(1, K // 100)
         armed, reason = False, 0
+        brakes_on = None
         i_q, i_qd = PLANT_SIGNALS.index("q_meas"), PLANT_SIGNALS.index("qd_meas")
         for k in range(K):
             while next_event < len(events) and events[next_event].time <= setpoints.t[k] + 1e-12:
@@ -366,7 +375,13 @@ class Rig:
             if k == 0 and gains:
                 self._check_gains(gains)
             armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
+            if self.inject is not None:
+                self.inject.after(self, k, tm)
             ctl["tau_drive"][k] = self.drives.apply(T)
+            brakes = self.drives.brakes()
+            if brakes_on is None or (brakes != brakes_on).any():
+                plant.set_input("brake", brakes)
+                brakes_on = brakes
             plant.set_torque(self.drives.tau)
             plant.step(T)
             if progress is not None and k % stride == 0:

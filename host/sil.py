@@ -1,7 +1,7 @@
 """The rig as a service: the firmware (unix MicroPython), its drives and the plant FMU
 free-running at the control rate, paced to the wall clock, the firmware idle until a client
-arms it. While every drive is disabled the arm stands still (as on brakes): the plant is not
-stepped, so an idle service does not let the arm fall past its limits. The firmware's own
+arms it. A drive that is not running engages its joint's holding brake (the plant FMU's
+`brake` input), so an idle service holds the arm where it stands. The firmware's own
 link socket serves MAVLink on the given address (its first client is its peer), signed with
 the key file's key.
 
@@ -132,6 +132,7 @@ class SilService:
         i_q, i_qd = PLANT_SIGNALS.index("q_meas"), PLANT_SIGNALS.index("qd_meas")
         start = time.monotonic()
         k = 0
+        brakes_on = None
         try:
             while not self._stop.is_set():
                 while not self._inputs.empty():
@@ -140,10 +141,12 @@ class SilService:
                 qd = self.plant.get(PLANT_SIGNALS[i_qd])
                 self.rig.tick(self.plant.time, q[:n], qd[:n])
                 self.rig.drives.apply(T)
-                if self.rig.drives.enabled.any():
-                    self.plant.set_torque(self.rig.drives.tau)
-                    self.plant.step(T)
-                # else the brakes hold the arm: it does not fall while the drives are off
+                brakes = self.rig.drives.brakes()   # a drive not running holds its joint
+                if brakes_on is None or (brakes != brakes_on).any():
+                    self.plant.set_input("brake", brakes)
+                    brakes_on = brakes
+                self.plant.set_torque(self.rig.drives.tau)
+                self.plant.step(T)
                 k += 1
                 self.cycles = k
                 if k == 1:              # the firmware's first cycle includes its start-up

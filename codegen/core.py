@@ -51,6 +51,7 @@ from .ik import write_ik
 from .model import Robot
 from .names import CONTROLLERS, DIAG
 from .outputs import atomic_folder
+from .schedule import schedule
 from .torque_law import CORIOLIS, GAIN_FORMS
 
 TEMPLATES = Path(__file__).parent / "templates"
@@ -80,7 +81,8 @@ class Core:
                 fns[f"{c}_step_first"] = build_step(robot, c, first=True, **opts)
         fns["derive"] = build_derive(robot)
         fns["gravity"] = build_gravity(robot)
-        return Core({name: program(f) for name, f in fns.items()}, coriolis, gain_form)
+        return Core({name: schedule(program(f)) for name, f in fns.items()}, coriolis,
+                    gain_form)
 
 
 def derived_from(n: int) -> list[int]:

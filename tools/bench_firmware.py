@@ -88,15 +88,18 @@ def telemetry():
 def stats():
     app.stats.tick(hw.tick_us, 0)
     app.stats.done(5)
-part('on_frame (one feedback frame: dispatch and copy)', lambda: d.on_frame(fb_id, fb))
-def take():
-    d.seen = d.all_joints
-    d.take()
-part('take (every feedback frame unpacked, codec unpack_fb_all)', take)
+part('an empty call (the lambda every part is timed through: its share of each part)',
+     lambda: None)
+part('on_frames (every frame of the cycle sorted and unpacked: one C call, fx_route)',
+     lambda: d.on_frames(hw.rx, hw.n_frames))
+part('on_frame (one feedback frame, the per-frame Python form)', lambda: d.on_frame(fb_id, fb))
+part('take (after on_frames: nothing left to unpack)', d.take)
 part('codec unpack_fb_all (every joint)',
      lambda: tvude_bus.unpack_fb_all(d.fb_all, d.all_joints, app.q, app.qd))
 part('torques (state dispatch + step, TRACKING)', app._torques)
 part('send_torques (all joints: pack_cmd_all and the sends)', lambda: d.send_torques(app.tau, 5))
+part('can_send_all (hw_sim: the hardware layer takes every command frame)',
+     lambda: hw.can_send_all(d.bus_of, d.cmd_id, d.cmd_of))
 part('codec pack_cmd_all (every joint)', lambda: tvude_bus.pack_cmd_all(d.cmd_all, app.tau, 5))
 part('codec pack_cmd_from (one joint, the per-frame form)',
      lambda: tvude_bus.pack_cmd_from(d.cmd, 0, app.tau, 5))

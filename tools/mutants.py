@@ -144,7 +144,7 @@ MUTANTS: tuple[Mutant, ...] = (
       '"tvude_min({0}, {1})", "_fmin({0}, {1})"', '"tvude_min({0}, {1})", "_fmax({0}, {1})"',
       ("tests/test_core.py::test_micropython_step_equals_casadi",)),
     M("core-sincos-quadrant-1-cos-sign", "codegen/emit.py",
-      '"    case 1: *s = kc; *c = -ks; break;",', '"    case 1: *s = kc; *c = ks; break;",',
+      '"        kc = -x2;",', '"        kc = x2;",',
       ("tests/test_core.py::test_core_trigonometry_is_accurate", CORE)),
     M("core-nan-guard-off", "codegen/templates/tvude.c",
       "if (acc != 0 || !c->have_good) c->status", "if (!c->have_good) c->status",

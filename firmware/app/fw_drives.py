@@ -1,10 +1,13 @@
 """Drive I/O over CAN through the generated codec (tvude_bus) and a hardware layer.
 
-Frames are dispatched by id through a table made at start-up (a dict lookup of a small int
-allocates nothing). A feedback frame is copied into its joint's record of one buffer as it
-arrives; take() then unpacks every joint's in one codec call (unpack_fb_all) into the loop's
-q and qd, and send_torques packs every command in one (pack_cmd_all): the per-frame codec
-bytecode was 40 % of the cycle.
+The hardware layer hands over the frames of a cycle as records of one buffer (put_record;
+REC bytes each), and on_frames sorts them all in one C call (tvude.fx_route): a feedback
+frame is copied into its joint's record of fb_all, a status frame into status_all, and STOP,
+unknown and malformed frames are counted. take() then unpacks every joint's feedback in one
+codec call (unpack_fb_all) into the loop's q and qd, and send_torques packs every command in
+one (pack_cmd_all) and hands them to the hardware layer in one call (can_send_all). The
+per-frame bytecode (dispatch, copy, send) was half of the cycle. on_frame is the same sorting
+for one frame, in Python (without the C module).
 """
 
 from array import array
@@ -12,9 +15,49 @@ from array import array
 import tvude_bus as bus
 from micropython import const
 
+try:
+    from tvude import fx_route
+except ImportError:     # the portable step's interpreter: on_frame, frame by frame
+    fx_route = None
+if not hasattr(bus, "FB_FIELDS"):   # a codec without the router's field table
+    fx_route = None
+
 KIND_FB = const(0x000)     # | joint
 KIND_STATUS = const(0x100)  # | joint
 KIND_STOP = const(0x200)
+# a received frame's record: the id (uint32 LE; NOT_OURS for an extended, RTR or foreign
+# frame), the data length, the data from REC_DATA_AT (longer frames are cut: none is ours)
+REC_DATA_AT = const(8)
+REC_DATA = max(8, bus.FB_LEN, bus.STATUS_LEN, bus.STOP_LEN)
+REC = REC_DATA_AT + REC_DATA
+RX_FRAMES = const(64)    # records of the receive buffer; a fuller cycle is sorted in parts
+# fx_route's out: the joints whose feedback came this cycle (kept across calls), and per call
+# the status joints (bit mask), STOP, unknown, malformed, the feedback's fault bits and the
+# joints that reported them
+R_SEEN = const(0)
+R_STATUS = const(1)
+R_STOP = const(2)
+R_UNKNOWN = const(3)
+R_MALFORMED = const(4)
+R_FAULTS = const(5)
+R_FAULT_JOINTS = const(6)
+
+
+def put_record(buf, i, can_id, data):
+    """Frame `i` of a receive buffer (a memoryview: its slice store allocates nothing);
+    can_id < 0 for a frame that is not this arm's."""
+    at = i * REC
+    if can_id < 0:
+        buf[at] = buf[at + 1] = buf[at + 2] = buf[at + 3] = 0xFF
+    else:
+        buf[at] = can_id & 0xFF
+        buf[at + 1] = (can_id >> 8) & 0xFF
+        buf[at + 2] = (can_id >> 16) & 0xFF
+        buf[at + 3] = (can_id >> 24) & 0xFF
+    n = len(data)
+    buf[at + 4] = n if n < 255 else 255
+    if n <= REC_DATA:    # a longer frame is none of ours: its length alone says so
+        buf[at + REC_DATA_AT:at + REC_DATA_AT + n] = data
 
 
 def _pack_cmd_value(buf, j, tau, seq):
@@ -44,12 +87,25 @@ class Drives:
         self.fb_all = bytearray(n * bus.FB_LEN)         # record j: joint j's last feedback
         mv = memoryview(self.fb_all)
         self.fb_of = tuple(mv[j * bus.FB_LEN:(j + 1) * bus.FB_LEN] for j in range(n))
+        self.status_all = bytearray(n * bus.STATUS_LEN)
+        mv = memoryview(self.status_all)
+        self.status_of = tuple(mv[j * bus.STATUS_LEN:(j + 1) * bus.STATUS_LEN]
+                               for j in range(n))
+        self.route_ids = array("i", list(bus.FB_ID) + list(bus.STATUS_ID) + [bus.STOP_ID])
+        # routed[R_SEEN]: the joints whose feedback arrived this cycle (bit mask)
+        self.routed = array("i", [0] * 7)
+        if fx_route is not None:
+            self.route = (REC, self.route_ids, self.fb_all, self.status_all, self.routed,
+                          bus.FB_FIELDS, (q, qd), bus.FB_FAULTS_AT)
+        self.rx = bytearray(RX_FRAMES * REC)   # the frames a hardware layer collects
+        self.rx_mv = memoryview(self.rx)
+        self.rx_count = 0
         self.bus_of = tuple(bus.BUS_OF_JOINT)
         self.cmd_id = tuple(bus.CMD_ID)
         self.enable = bytearray(bus.ENABLE_LEN)
         # an allocation-free pack from the torque array when the codec has one
         self.pack_cmd = getattr(bus, "pack_cmd_from", _pack_cmd_value)
-        self.seen = 0        # joints whose feedback arrived this cycle (bit mask)
+        self.pending = 0     # joints whose feedback on_frame copied and take() is to unpack
         self.faults = 0      # fault bits reported since the last RESET (OR over drives)
         self.fault_joints = 0
         self.stop = False
@@ -79,6 +135,7 @@ class Drives:
             self.pack_cmd(self.cmd, 0, q, 0)
             bus.unpack_fb_all(fb_all, self.all_joints, q, qd)
             bus.pack_cmd_all(cmd_all, q, 0)
+            self.on_frames(self.rx, 0)
             ok = True
         except MemoryError:
             ok = False
@@ -102,7 +159,8 @@ class Drives:
                 self.events_malformed += 1
                 return
             self.fb_of[j][:] = data          # unpacked by take(), with the others
-            self.seen |= 1 << j
+            self.routed[R_SEEN] |= 1 << j
+            self.pending |= 1 << j
             return
         if len(data) != bus.STATUS_LEN:
             self.malformed += 1
@@ -113,31 +171,83 @@ class Drives:
             self.faults |= f
             self.fault_joints |= 1 << j
 
+    def on_frames(self, frames, count):
+        """The `count` frames recorded in `frames` (put_record), in order: as on_frame for
+        each."""
+        if fx_route is None:
+            mv = memoryview(frames)
+            for i in range(count):
+                at = i * REC
+                can_id = frames[at] | frames[at + 1] << 8 | frames[at + 2] << 16 \
+                    | (frames[at + 3] & 0x3F) << 24
+                if frames[at + 3] & 0xC0:
+                    can_id = -1
+                n = frames[at + 4]
+                self.on_frame(can_id, mv[at + REC_DATA_AT:at + REC_DATA_AT
+                                         + (n if n < REC_DATA else REC_DATA)])
+            return
+        # feedback is unpacked into q and qd here (take() has nothing left); -1: nothing else
+        i = fx_route(frames, 0, count, self.route)
+        while i >= 0:
+            self._routed_rest(self.routed)
+            i = fx_route(frames, i, count, self.route) if i < count else -1
+
+    def _routed_rest(self, out):
+        if out[R_FAULTS]:
+            self.faults |= out[R_FAULTS]
+            self.fault_joints |= out[R_FAULT_JOINTS]
+        if out[R_STOP]:
+            self.stop = True
+        if out[R_UNKNOWN]:
+            self.unknown += out[R_UNKNOWN]
+            self.events_unknown += out[R_UNKNOWN]
+        if out[R_MALFORMED]:
+            self.malformed += out[R_MALFORMED]
+            self.events_malformed += out[R_MALFORMED]
+        joints = out[R_STATUS]
+        if joints:
+            for j in range(self.n):
+                if joints & (1 << j):
+                    f = bus.unpack_status(self.status_of[j], j, self.current, self.temperature)
+                    if f:
+                        self.faults |= f
+                        self.fault_joints |= 1 << j
+
+    def put(self, can_id, data):
+        """One received frame into the receive buffer (sorted by flush(), or now if full)."""
+        if self.rx_count == RX_FRAMES:
+            self.flush()
+        put_record(self.rx_mv, self.rx_count, can_id, data)
+        self.rx_count += 1
+
+    def flush(self):
+        """Sort the frames put() since the last flush."""
+        if self.rx_count:
+            self.on_frames(self.rx, self.rx_count)
+            self.rx_count = 0
+
     def take(self):
-        """After the tick: every feedback frame of this cycle into q and qd, its fault bits."""
-        if self.seen:
-            f = bus.unpack_fb_all(self.fb_all, self.seen, self.q, self.qd)
+        """After the tick: every feedback frame of this cycle into q and qd, its fault bits
+        (on_frames has done it already when the C module routes the frames)."""
+        if self.pending:
+            f = bus.unpack_fb_all(self.fb_all, self.pending, self.q, self.qd)
+            self.pending = 0
             if f:
                 self.faults |= f & 0xFF
                 self.fault_joints |= f >> 8
 
     def fresh(self):
         """True if every joint's feedback arrived this cycle."""
-        return self.seen == self.all_joints
+        return self.routed[R_SEEN] == self.all_joints
 
     def new_cycle(self):
-        self.seen = 0
+        self.routed[R_SEEN] = 0
         self.events_unknown = 0
         self.events_malformed = 0
 
     def send_torques(self, tau, seq):
         bus.pack_cmd_all(self.cmd_all, tau, seq)
-        hw = self.hw            # (hw.can_send held in a local would be a bound method: heap)
-        bus_of = self.bus_of
-        cmd_id = self.cmd_id
-        cmd_of = self.cmd_of
-        for j in range(self.n):
-            hw.can_send(bus_of[j], cmd_id[j], cmd_of[j])
+        self.hw.can_send_all(self.bus_of, self.cmd_id, self.cmd_of)
 
     def send_enable(self, on):
         hw = self.hw

@@ -3,6 +3,8 @@
 period: mean tick-to-tick interval over the last full window of WINDOW cycles (the running
 mean until the first window ends); jitter: the largest |period - nominal| seen since start;
 max_exec: the longest cycle (tick to commands sent) since start; overruns: ticks missed.
+With the firmware's C module, Stats is its tvude.Stats: the same arithmetic without bytecode
+(two calls a cycle); the class here defines it, and runs without the module.
 """
 
 from time import ticks_diff
@@ -12,7 +14,7 @@ from micropython import const
 WINDOW = const(256)
 
 
-class Stats:
+class PyStats:
     def __init__(self, period_us):
         self.nominal = period_us
         self.last = 0
@@ -49,3 +51,12 @@ class Stats:
         """At the end of a cycle: how long it took."""
         if exec_us > self.max_exec:
             self.max_exec = exec_us
+
+
+try:
+    from tvude import Stats as _CStats
+
+    def Stats(period_us):
+        return _CStats(period_us, WINDOW)
+except ImportError:
+    Stats = PyStats

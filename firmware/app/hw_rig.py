@@ -132,14 +132,16 @@ class Hardware:
                         self.tick_us = (self.tick_us + step * self.period_us) & MASK30
                     self.k_last = k
                     self.k = k
+                    drives.flush()
                     return missed
                 if can_id == C_BYE:
+                    drives.flush()
                     return -1
                 continue                     # HELLO etc. are not for us
             if flags & (F_EXT | F_RTR) or rx[4] >= N_BUSES:
-                drives.on_frame(-1, self.rx_data[got - HEADER])   # not a frame of this arm
+                drives.put(-1, self.rx_data[got - HEADER])   # not a frame of this arm
             else:
-                drives.on_frame(can_id, self.rx_data[got - HEADER])
+                drives.put(can_id, self.rx_data[got - HEADER])
 
     def learn_peer(self):
         """Until the host has spoken: take its first datagram's address (allocates; called
@@ -177,6 +179,10 @@ class Hardware:
         self._header(F_FD if n > 8 else 0, bus, n, can_id)
         self.txv[HEADER:HEADER + n] = data
         self.bus.send(self.tx_frames[n])
+
+    def can_send_all(self, bus_of, ids, datas):
+        for j in range(len(ids)):
+            self.can_send(bus_of[j], ids[j], datas[j])
 
     def cycle_done(self):
         self._control(C_DONE)

@@ -16,9 +16,10 @@ from array import array
 from time import ticks_us
 
 import machine
+from fw_drives import REC, RX_FRAMES
 from machine import CAN
 from micropython import const
-from tvude import recv_once
+from tvude import can_recv_all, recv_once, send_all
 from tvude_bus import N_BUSES
 
 BITRATE = const(1_000_000)
@@ -33,6 +34,9 @@ class Hardware:
         for can in self.cans:
             can.set_filters(None)
         self.rx = [0, memoryview(bytearray(8)), 0, 0]
+        # bound methods made once: the C module calls them for every frame of a cycle
+        self.recvs = tuple(can.recv for can in self.cans)
+        self.sends = tuple(can.send for can in self.cans)
         self.flag_skip = CAN.FLAG_EXT_ID | CAN.FLAG_RTR
         self.tx_drops = 0
         self.bad_datagrams = 0
@@ -67,11 +71,10 @@ class Hardware:
         self.seen = now
         self.k = now & 0x3FFFFFFF
         self.tick_us = ticks_us()
-        rx = self.rx
-        skip = self.flag_skip
-        for can in self.cans:
-            while can.recv(rx) is not None:
-                drives.on_frame(-1 if rx[2] & skip else rx[0], rx[1])
+        count = RX_FRAMES
+        while count == RX_FRAMES:          # every frame waiting, in buffers of RX_FRAMES
+            count = can_recv_all(self.recvs, self.rx, drives.rx, 0, REC, self.flag_skip)
+            drives.on_frames(drives.rx, count)
         return missed
 
     def learn_peer(self):
@@ -90,6 +93,9 @@ class Hardware:
     def can_send(self, bus, can_id, data):
         if self.cans[bus].send(can_id, data) is None:
             self.tx_drops += 1
+
+    def can_send_all(self, bus_of, ids, datas):
+        self.tx_drops += send_all(self.sends, bus_of, ids, datas)
 
     def cycle_done(self):
         pass

@@ -1,0 +1,116 @@
+"""The order of a generated function's statements, chosen for fewer register spills.
+
+The emitted C is straight-line code, and the C compiler keeps its statement order closely
+when it allocates registers; with more live values than floating-point registers (16 on the
+Cortex-M7's FPv5-D16) the rest go to the stack and back, one load or store each. CasADi's
+depth-first order computes many values long before their use. `schedule` reorders the
+instruction list with a greedy list scheduler: of the instructions whose operands are ready,
+it takes the one that frees the most values (operands at their last use) less the ones it
+makes live (its result, and an input or constant loaded for it just before), the earliest in
+CasADi's order on a tie; a store to an output goes out as soon as its value is ready. The
+work registers are then reassigned, each free again after its value's last use.
+
+Only the order changes: every instruction is the same IEEE operation on the same operands,
+so the results are bit for bit those of CasADi's order (tests/test_schedule.py). On the
+default arm's TvUDE step the Cortex-M7 runs 2 810 instructions instead of 2 950
+(tools/m7_count.py); on x86-64 the code is about the same.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import replace
+
+import casadi as ca
+
+from .emit import Program, Step
+
+LOADS = (ca.OP_INPUT, ca.OP_CONST, ca.OP_PARAMETER)
+
+
+def operands(prog: Program) -> list[tuple[int, ...]]:
+    """For each instruction, the instructions whose results it reads (a work register means
+    the value last written to it)."""
+    last_write: dict[int, int] = {}
+    out = []
+    for k, s in enumerate(prog.steps):
+        if s.op == ca.OP_OUTPUT:
+            out.append((last_write[s.args[0]],))
+            continue
+        out.append(() if s.op in LOADS else tuple(last_write[a] for a in s.args))
+        last_write[s.out[0]] = k
+    return out
+
+
+def schedule(prog: Program) -> Program:
+    """`prog` with its instructions reordered for fewer spills (module docstring)."""
+    args = operands(prog)
+    n = len(args)
+    users: list[set[int]] = [set() for _ in range(n)]
+    for k, a in enumerate(args):
+        for v in a:
+            users[v].add(k)
+    lazy = [s.op in LOADS for s in prog.steps]
+    waiting = [len({v for v in a if not lazy[v]}) for a in args]
+    uses_left = [len(u) for u in users]
+    placed = [False] * n
+    order: list[int] = []
+    ready = [k for k in range(n) if not lazy[k] and waiting[k] == 0]
+
+    def gain(k: int) -> tuple[int, int]:
+        a = set(args[k])
+        freed = sum(1 for v in a if not lazy[v] and uses_left[v] == 1)
+        loaded = sum(1 for v in a if lazy[v] and not placed[v])
+        result = 0 if prog.steps[k].op == ca.OP_OUTPUT else 1
+        return freed - loaded - result, -k
+
+    while ready:
+        k = max(ready, key=gain)
+        ready.remove(k)
+        for v in args[k]:
+            if lazy[v] and not placed[v]:
+                placed[v] = True
+                order.append(v)
+        placed[k] = True
+        order.append(k)
+        for v in set(args[k]):
+            uses_left[v] -= 1
+        for u in sorted(users[k]):
+            waiting[u] -= 1
+            if waiting[u] == 0:
+                ready.append(u)
+    if not all(placed[k] for k in range(n) if not lazy[k]):  # an acyclic list has none left
+        raise AssertionError(f"{prog.name}: instructions left unscheduled")
+    return _with_registers(prog, args, order)
+
+
+def _with_registers(prog: Program, args: list[tuple[int, ...]], order: list[int]) -> Program:
+    """The instructions in `order` with the work registers reassigned: a register is free
+    again after its value's last use (the lowest free one is taken)."""
+    position = {k: i for i, k in enumerate(order)}
+    last_use: dict[int, int] = {}
+    for k in order:
+        for a in args[k]:
+            last_use[a] = max(last_use.get(a, -1), position[k])
+    free: list[int] = []
+    register: dict[int, int] = {}
+    count = 0
+    steps = []
+    for i, k in enumerate(order):
+        s = prog.steps[k]
+        regs = tuple(register[a] for a in args[k])
+        for a in set(args[k]):
+            if last_use[a] == i:
+                heapq.heappush(free, register[a])
+        if s.op == ca.OP_OUTPUT:
+            steps.append(Step(s.op, s.out, regs))
+            continue
+        if free:
+            r = heapq.heappop(free)
+        else:
+            r, count = count, count + 1
+        register[k] = r
+        if k not in last_use:  # a result nothing reads
+            heapq.heappush(free, r)
+        steps.append(Step(s.op, (r, *s.out[1:]), s.args if s.op in LOADS else regs, s.const))
+    return replace(prog, steps=tuple(steps), n_work=max(count, 1))

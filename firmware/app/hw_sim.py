@@ -1,7 +1,10 @@
 """Hardware layer with no hardware, for the emulated Cortex-M7 (QEMU) and the benchmark:
 every tick hands over the same feedback frames and setpoint (a signed MAVLink frame), and
 commands at given cycles (made on the host: the bus definition's frames, pymavlink's); what
-the firmware sends is kept in memory. Nothing here allocates after construction.
+the firmware sends is kept in memory. Nothing here allocates after construction. The frames
+are handed over as the records of one buffer, and the commands taken in one call, as the
+Teensy's layer does with the C module's can_recv_all and send_all (what a driver costs per
+frame is not here).
 
 A replayed frame would be refused (its signature's timestamp is not newer), so the sim plays
 the host's end too: every link frame is signed afresh with `key` before it is handed over
@@ -9,12 +12,17 @@ the host's end too: every link frame is signed afresh with `key` before it is ha
 """
 
 import tvmav
+from fw_drives import REC, put_record
 from tvude_mav import ARM_STATUS_REASON, ARM_STATUS_STATE, ID_ARM_STATUS, crc_extra
 
 
 class Hardware:
     def __init__(self, frames, setpoint, commands, cycles, key=None):
         self.frames = tuple((can_id, memoryview(data)) for can_id, data in frames)
+        self.rx = bytearray(max(1, len(frames)) * REC)
+        for i, (can_id, data) in enumerate(frames):
+            put_record(memoryview(self.rx), i, can_id, data)
+        self.n_frames = len(frames)
         self.setpoint = bytearray(setpoint)
         self.commands = {k: bytearray(v) for k, v in commands.items()}  # {cycle: frame}
         self.key = key
@@ -39,8 +47,7 @@ class Hardware:
             return -1
         self.tick_us += 1000
         self.link_step = 0
-        for can_id, data in self.frames:
-            drives.on_frame(can_id, data)
+        drives.on_frames(self.rx, self.n_frames)
         return 0
 
     def learn_peer(self):
@@ -85,6 +92,13 @@ class Hardware:
     def can_send(self, bus, can_id, data):
         self.sent += 1
         self.last_id = can_id
+        self.last_data[0:len(data)] = data
+
+    def can_send_all(self, bus_of, ids, datas):
+        """One frame a joint (tuples: bus, id, data), as can_send for each."""
+        self.sent += len(ids)
+        self.last_id = ids[-1]
+        data = datas[-1]
         self.last_data[0:len(data)] = data
 
     def cycle_done(self):

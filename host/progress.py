@@ -9,7 +9,9 @@ import time
 class Progress:
     """One line per run: a bar rewritten in place on a terminal, the finished line otherwise."""
 
-    def __init__(self, stream=sys.stderr):
+    def __init__(self, stream=None):
+        # sys.stderr as it is now, not as it was at import (a test's capture swaps it)
+        stream = sys.stderr if stream is None else stream
         self.stream = stream
         self.tty = hasattr(stream, "isatty") and stream.isatty()
         self.clock = time.perf_counter

@@ -63,7 +63,8 @@ static const uint32_t K256[64] = {
 
 #define ROR(x, n) (((x) >> (n)) | ((x) << (32 - (n))))
 
-static void sha256_block(sha256_t *s, const uint8_t *p) {
+// the firmware is built -Os; the hash of every signed frame is the link's hot spot
+__attribute__((optimize("O2"))) static void sha256_block(sha256_t *s, const uint8_t *p) {
     uint32_t w[64], a, b, c, d, e, f, g, h;
     for (int i = 0; i < 16; ++i) {
         w[i] = ((uint32_t)p[4 * i] << 24) | ((uint32_t)p[4 * i + 1] << 16)
@@ -112,15 +113,19 @@ static void sha256_update(sha256_t *s, const uint8_t *p, size_t n) {
 // the first 6 bytes of the digest: all a MAVLink signature keeps
 static void sha256_first6(sha256_t *s, uint8_t *out) {
     uint64_t bits = s->total * 8;
-    uint8_t pad = 0x80, zero = 0, len[8];
-    sha256_update(s, &pad, 1);
-    while (s->fill != 56) {
-        sha256_update(s, &zero, 1);
+    // the padding written into the block at once: 0x80, zeros to 56 bytes (into a second
+    // block if the first has no room for the length), the length in bits, big-endian
+    s->block[s->fill++] = 0x80;
+    if (s->fill > 56) {
+        memset(s->block + s->fill, 0, 64 - s->fill);
+        sha256_block(s, s->block);
+        s->fill = 0;
     }
+    memset(s->block + s->fill, 0, 56 - s->fill);
     for (int i = 0; i < 8; ++i) {
-        len[i] = (uint8_t)(bits >> (56 - 8 * i));
+        s->block[56 + i] = (uint8_t)(bits >> (56 - 8 * i));
     }
-    sha256_update(s, len, 8);
+    sha256_block(s, s->block);
     for (int i = 0; i < 6; ++i) {
         out[i] = (uint8_t)(s->h[i / 4] >> (24 - 8 * (i % 4)));
     }

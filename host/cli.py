@@ -328,18 +328,20 @@ def cmd_key_new(args: argparse.Namespace) -> int:
 
 def _sil_firmware(robot, args: argparse.Namespace, work: str) -> list[str]:
     """The unix firmware for the robot and rate, built into `work` (incremental: seconds once
-    MicroPython's objects are built)."""
+    MicroPython's objects are built). Its telemetry goes out at the Teensy's decimation, as a
+    real arm's link carries it: a Python host cannot decode three messages every 1 ms."""
     from pathlib import Path
 
     from tvude.codegen.bus import bus_definition
     from tvude.codegen.gains import controller_gains
-    from tvude.firmware.build import build_firmware
+    from tvude.firmware.build import TELEMETRY_DECIMATION, build_firmware
 
     stab = _stability(args, robot)
     params = controller_gains(robot, stab)
     out = Path(work) / "firmware"
     build_firmware(robot, params, "unix", out, bus=bus_definition(robot, stab.rate),
-                   gain_form=stab.gain_form, stability=stab)
+                   gain_form=stab.gain_form, stability=stab,
+                   telemetry_decimation=TELEMETRY_DECIMATION["teensy41"])
     return [str(out / "micropython"), "-m", "main"]
 
 

@@ -318,6 +318,14 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                 if opts.on_state is not None:
                     for s in states:
                         opts.on_state(s)
+                if tracking and applied >= len(stream) - 1 and done_at is None and \
+                        sup.state == sv.RUNNING:
+                    # the task is complete: what the firmware does once its buffer is empty
+                    # (its setpoint watchdog's HOLD, seen in this same batch when telemetry
+                    # is decimated) is the end of the stream, not a trip
+                    done_at = now
+                    sup.go(sv.DONE, "the task's last setpoint applied", now, states[-1].cycle)
+                    _command(link, "hold")
                 sup.observe_batch(states, now)
             if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
                 for j, faults in watch.poll():

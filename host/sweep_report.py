@@ -32,6 +32,15 @@ def _ok(rows, c):
     return [r for r in rows if r["controller"] == c and r["outcome"] in RAN]
 
 
+def _per_metric(rows, controllers, of) -> dict:
+    """controller → metric → of(runs without a fault, that metric's values)."""
+    out = {}
+    for c in controllers:
+        ok = _ok(rows, c)
+        out[c] = {m: of(ok, np.array([r[m] for r in ok], dtype=float)) for m in METRICS}
+    return out
+
+
 def varied(rows) -> list[str]:
     """The factors that take more than one value."""
     return [f.name for f in FACTORS if len({r[f.name] for r in rows}) > 1]
@@ -43,21 +52,18 @@ def sensitivity(rows, controllers) -> dict:
     from scipy.stats import spearmanr
 
     factors = varied(rows)
-    out = {}
-    for c in controllers:
-        ok = _ok(rows, c)
-        out[c] = {}
-        for m in METRICS:
-            y = np.array([r[m] for r in ok], dtype=float)
-            out[c][m] = {}
-            for f in factors:
-                x = np.array([r[f] for r in ok], dtype=float)
-                good = np.isfinite(y)
-                rho = None
-                if good.sum() > 2 and np.ptp(x[good]) > 0 and np.ptp(y[good]) > 0:
-                    rho = float(spearmanr(x[good], y[good]).statistic)
-                out[c][m][f] = rho
-    return out
+
+    def rhos(ok, y):
+        good = np.isfinite(y)
+        out = {}
+        for f in factors:
+            x = np.array([r[f] for r in ok], dtype=float)
+            out[f] = None
+            if good.sum() > 2 and np.ptp(x[good]) > 0 and np.ptp(y[good]) > 0:
+                out[f] = float(spearmanr(x[good], y[good]).statistic)
+        return out
+
+    return _per_metric(rows, controllers, rhos)
 
 
 def outcomes(rows, controllers) -> dict:
@@ -71,17 +77,14 @@ def outcomes(rows, controllers) -> dict:
 
 def quantiles(rows, controllers) -> dict:
     """controller → metric → {p10, median, p90, max} over the runs without a fault."""
-    out = {}
-    for c in controllers:
-        ok = _ok(rows, c)
-        out[c] = {}
-        for m in METRICS:
-            y = np.array([r[m] for r in ok], dtype=float)
-            y = y[np.isfinite(y)]
-            out[c][m] = None if not len(y) else {
-                "p10": float(np.quantile(y, 0.1)), "median": float(np.median(y)),
-                "p90": float(np.quantile(y, 0.9)), "max": float(y.max())}
-    return out
+
+    def spread(_ok, y):
+        y = y[np.isfinite(y)]
+        return None if not len(y) else {
+            "p10": float(np.quantile(y, 0.1)), "median": float(np.median(y)),
+            "p90": float(np.quantile(y, 0.9)), "max": float(y.max())}
+
+    return _per_metric(rows, controllers, spread)
 
 
 def recommend(rows, controllers, scenario: str) -> dict:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib.util
 import io
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +14,7 @@ import pytest
 pymavlink = pytest.importorskip("pymavlink", reason="pymavlink not installed")
 pq = pytest.importorskip("pyarrow.parquet", reason="pyarrow not installed")
 
+from tvude.host.link import ArmState  # noqa: E402
 from tvude.host.metrics import markdown_table  # noqa: E402
 from tvude.host.runlog import (  # noqa: E402
     Samples,
@@ -71,31 +71,15 @@ def test_tlog_reads_back_with_pymavlink(tmp_path, dialect):
     assert js[4]._timestamp == pytest.approx(t0 + 4e-3, abs=1e-6)
 
 
-@dataclass
-class State:
-    cycle: int
-    time: float
-    state: int
-    reason: int
-    controller: int
-    core_status: int
-    setpoint_seq: int
-    queued: int
-    q: np.ndarray
-    qd: np.ndarray
-    tau: np.ndarray
-    e: np.ndarray
-    d_hat: np.ndarray
-    kappa: np.ndarray
-
-
 def _samples(K=1000, n=3):
     s = Samples(n)
     t = np.arange(K) * 1e-3
     for k in range(K):
         e = np.array([1e-3 * np.sin(2 * np.pi * t[k]), 2e-3, 0.0])
-        s.add(State(k, t[k], 3, 0, 0, 1, k, 10, np.full(n, t[k]), np.zeros(n),
-                    np.array([1.0, -2.0, 0.5]), e, np.zeros(n), np.full(n, 5.0 + k % 3)),
+        s.add(ArmState(cycle=k, time=t[k], state=3, controller=0, reason=0, core_status=1,
+                       setpoint_seq=k, queued=10, q=np.full(n, t[k]), qd=np.zeros(n),
+                       tau=np.array([1.0, -2.0, 0.5]), e=e, d_hat=np.zeros(n),
+                       kappa=np.full(n, 5.0 + k % 3), drive_faults=np.zeros(n)),
               np.full(n, t[k]) - e, np.zeros(n))
     return s
 

@@ -167,6 +167,41 @@ def test_detector_threshold_adapts_and_has_a_floor():
     assert alarms == [False, False, True, True, True]
 
 
+def test_a_one_sample_spike_is_no_collision_and_confirm_samples_are():
+    """The batch form (what `tvude run` calls): one sample over the threshold — a glitch in
+    d̂ — is not an alarm; `confirm` samples running are, at the row that confirms them."""
+    det = CollisionDetector([10.0])
+    for _ in range(100):
+        assert det.update_batch(np.zeros((10, 1)), 1e-3) == -1
+    spike = np.zeros((20, 1))
+    spike[5] = 8.0
+    assert det.update_batch(spike, 1e-3) == -1
+    for _ in range(50):
+        det.update_batch(np.zeros((10, 1)), 1e-3)
+    push = np.zeros((20, 1))
+    push[5:] = 8.0
+    assert det.update_batch(push, 1e-3) == 5 + det.s.confirm - 1
+
+
+def test_a_collision_does_not_raise_its_own_bar():
+    """σ learns only from quiet samples, clipped at the threshold: after a long push the
+    threshold is what the normal motion set, so a second push is caught like the first."""
+    rng = np.random.default_rng(1)
+    det = CollisionDetector([10.0])
+    for _ in range(300):   # a rough motion: the adaptive term above the floor
+        det.update_batch(rng.normal(0, 1.0, (10, 1)), 1e-3)
+    before = det.threshold[0]
+    assert before > 3.5
+    for _ in range(20):    # a 200 ms push far above it
+        det.update_batch(rng.normal(0, 1.0, (10, 1)) + 30.0, 1e-3)
+    for _ in range(30):
+        det.update_batch(rng.normal(0, 1.0, (10, 1)), 1e-3)
+    assert det.threshold[0] < 1.3 * before
+    push = rng.normal(0, 1.0, (40, 1))
+    push[10:] += 30.0
+    assert 0 <= det.update_batch(push, 1e-3) <= 10 + det.s.confirm
+
+
 # -- the co-simulation -------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def bench(default_arm, tmp_path_factory):

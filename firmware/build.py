@@ -15,6 +15,7 @@ The MicroPython tree: $MICROPYTHON_DIR, else an unpacked copy of the archive in
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -24,6 +25,7 @@ import tarfile
 import tempfile
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 from tvude.codegen import params as prm
@@ -65,6 +67,19 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+@contextmanager
+def _locked(name: str):
+    """An exclusive lock on CACHE/name between processes (two `tvude firmware build`, or test
+    workers, share the unpacked tree, mpy-cross and the per-model build folders)."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    with open(CACHE / name, "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def micropython_tree(progress: Progress = _say) -> Path:
     """The MicroPython source tree to build in (writable): $MICROPYTHON_DIR, or the shared
     archive unpacked once into build/micropython/<archive name>/micropython."""
@@ -82,16 +97,21 @@ def micropython_tree(progress: Progress = _say) -> Path:
     archive = archives[-1]
     home = CACHE / archive.name.removesuffix(".tar.xz")
     tree = home / "micropython"
-    if not (home / ".unpacked").is_file():
-        progress(f"unpacking {archive.name} into {home}")
-        shutil.rmtree(home, ignore_errors=True)
-        home.mkdir(parents=True)
-        with tarfile.open(archive) as tar:
-            tar.extractall(home, filter="tar")
-        if not (tree / "py" / "mpconfig.h").is_file():
-            raise ModelError(f"{archive}: no micropython/py/mpconfig.h inside")
-        (home / ".unpacked").touch()
+    with _locked(".unpack.lock"):
+        if not (home / ".unpacked").is_file():
+            _unpack(archive, home, tree, progress)
     return tree
+
+
+def _unpack(archive: Path, home: Path, tree: Path, progress: Progress) -> None:
+    progress(f"unpacking {archive.name} into {home}")
+    shutil.rmtree(home, ignore_errors=True)
+    home.mkdir(parents=True)
+    with tarfile.open(archive) as tar:
+        tar.extractall(home, filter="tar")
+    if not (tree / "py" / "mpconfig.h").is_file():
+        raise ModelError(f"{archive}: no micropython/py/mpconfig.h inside")
+    (home / ".unpacked").touch()
 
 
 def freeze_folder(core: Path, board: str, telemetry_decimation: int | None = None) -> Path:
@@ -204,6 +224,13 @@ def build_firmware(robot: Robot, params: prm.ControllerParams, board: str, out: 
     are computed for (default: the config's at the params' rate)."""
     if board not in BOARDS:
         raise ModelError(f"board '{board}': choose {', '.join(BOARDS)}")
+    with _locked(".build.lock"):   # one build at a time
+        return _build(robot, params, board, out, progress, jobs, telemetry_decimation, bus,
+                      gain_form, stability)
+
+
+def _build(robot, params, board, out, progress, jobs, telemetry_decimation, bus, gain_form,
+           stability) -> dict[str, Path]:
     port, args, outputs = BOARDS[board]
     tree = micropython_tree(progress)
     port_dir = tree / "ports" / port

@@ -1,0 +1,337 @@
+"""Fuzzing the firmware's MAVLink handler for real: the firmware application under the real
+unix MicroPython (the C module tvmav framing and signing), tracking a setpoint stream in the
+test rig (fw_rig_driver), fed hypothesis-generated host datagrams: random bytes, pymavlink's
+signed frames mutated (bit flips, truncations, wrong lengths, CRCs, signatures, flags,
+unknown ids), unsigned and wrongly keyed ones, replays, frames for other systems, several
+frames a datagram, empty and oversize datagrams.
+
+The oracle is fw_link_model (the spec's rules, independent of the firmware): every cycle
+the firmware's counters (ARM_STATUS), its replies (COMMAND_ACK, PARAM_VALUE), the setpoint
+it applies and its queue are the model's; the state stays TRACKING (only harmless frames are
+ever validly signed, so nothing may change it); the driver's setpoint after the junk is
+still taken (resync). At the end the loop allocated nothing (heap locked throughout).
+
+One firmware process runs a batch of cycles (an example); the budget: TVUDE_FUZZ_EXAMPLES
+(150 by default) / 6 batches of up to 24 cycles."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from fw_fixtures import firmware, skip_unless
+from fw_link_model import LinkModel, known, msgid_of
+from fw_rig_driver import KEY, Rig, summary_fields
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+from tvude.host import mav
+
+N = 6
+Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]
+Q_DES = [0.12, 0.28, -0.2, 0.41, 0.02, 0.5]
+FIFO = 32
+WRONG_KEY = bytes(range(1, 33))
+TS0 = mav.timestamp_now()
+EXAMPLES = max(4, int(os.environ.get("TVUDE_FUZZ_EXAMPLES", 150)) // 6)
+BUDGET = settings(max_examples=EXAMPLES, deadline=None, phases=[Phase.explicit, Phase.reuse,
+                  Phase.generate, Phase.target, Phase.shrink],
+                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                         HealthCheck.function_scoped_fixture])
+M = mav.dialect()
+R_ACCEPTED, R_TEMP, R_DENIED, R_UNSUPPORTED = (M.MAV_RESULT_ACCEPTED,
+                                               M.MAV_RESULT_TEMPORARILY_REJECTED,
+                                               M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED)
+EV_BAD_LINK = 0x400
+UNKNOWN_IDS = sorted({0x1234, 50000, 9, 0xFFFFFF} - set(known()))
+COMMON_IDS = [1, 24, 33]          # the dialect's, not the firmware's: skipped
+
+
+@pytest.fixture(scope="module")
+def micropython():
+    skip_unless("unix")
+    return str(firmware("unix") / "micropython")
+
+
+def _pack(msg, key, sysid=255, compid=190, link_id=0, ts=TS0, seq=0) -> bytes:
+    enc = mav.encoder(key, link_id=link_id, sysid=sysid, compid=compid, timestamp=ts)
+    enc.seq = seq
+    return bytes(msg.pack(enc))
+
+
+def param_ids() -> list[bytes]:
+    from fw_fixtures import robot_and_params
+    from tvude.codegen.mavlink import param_entries
+
+    return [e["id"].encode() for e in param_entries(*robot_and_params())]
+
+
+def param_values() -> list[float]:
+    """The firmware's PARAM table as built, as float32 on the wire (the spec's oracle)."""
+    import numpy as np
+    from fw_fixtures import robot_and_params
+    from tvude.codegen.mavlink import param_entries
+
+    return [float(np.float32(e["value"])) for e in param_entries(*robot_and_params())]
+
+
+# -- the messages: harmless when valid, the others sent only mutated, unsigned or misaddressed
+
+def _command(target: int, cmd: int, p1: float) -> object:
+    return M.MAVLink_command_long_message(target, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0)
+
+
+HARMLESS_COMMANDS = [(9999, 0.0), (0, 0.0), (400, 1.0), (53750, 0.0), (53750, 2.0),
+                     (53750, 7.0), (53750, float("nan")), (53753, 5.0)]
+DANGEROUS_COMMANDS = [(400, 0.0), (53751, 0.0), (53752, 0.0), (53753, 1.0)]
+
+
+def expected_ack(cmd: int, p1: float) -> int:
+    """What the firmware answers in TRACKING (docs/link.md): nothing of these changes it."""
+    if cmd == 400:
+        return R_TEMP if p1 == 1.0 else R_DENIED
+    if cmd == 53750:
+        return R_TEMP if p1 in (0.0, 1.0, 2.0) else R_DENIED
+    if cmd == 53753:
+        return R_DENIED
+    return R_UNSUPPORTED
+
+
+@st.composite
+def message(draw):
+    """(pymavlink message, harmless for us)."""
+    kind = draw(st.sampled_from(["setpoint", "command", "danger", "read", "list", "heartbeat",
+                                 "param_set", "status", "common"]))
+    target = draw(st.sampled_from([0, 1, 1, 7, 255]))
+    if kind == "setpoint":
+        n = draw(st.sampled_from([N, N, N, 0, 9, 255]))
+        pad = [0.0] * 3
+        return M.MAVLink_arm_setpoint_message(0, draw(st.integers(0, 2**32 - 1)), n,
+                                              Q_DES + pad, [0.0] * 9, [0.0] * 9), True
+    if kind == "command":
+        cmd, p1 = draw(st.sampled_from(HARMLESS_COMMANDS))
+        return _command(target, cmd, p1), True
+    if kind == "danger":
+        cmd, p1 = draw(st.sampled_from(DANGEROUS_COMMANDS))
+        return _command(target, cmd, p1), target not in (0, 1)
+    if kind == "read":
+        index = draw(st.integers(-2, len(param_ids()) + 2))
+        pid = draw(st.one_of(st.sampled_from(param_ids()), st.binary(max_size=16)))
+        return M.MAVLink_param_request_read_message(target, 1, pid, index), True
+    if kind == "list":
+        return M.MAVLink_param_request_list_message(target, 1), True
+    if kind == "heartbeat":
+        return M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), True
+    if kind == "param_set":
+        pid = draw(st.sampled_from(param_ids()))
+        return M.MAVLink_param_set_message(target, 1, pid, 1e6, 9), target not in (0, 1)
+    if kind == "status":
+        return M.MAVLink_command_ack_message(400, 0, 0, 0, target, 1), True
+    return M.MAVLink_sys_status_message(*([0] * 13)), True
+
+
+@st.composite
+def mutated(draw, frame: bytes) -> bytes:
+    f = bytearray(frame)
+    how = draw(st.sampled_from(["flip", "truncate", "length", "crc", "sig", "flags", "magic",
+                                "msgid"]))
+    plen = f[1]
+    if how == "flip" or how == "sig" and not f[2] & 1:
+        i = draw(st.integers(0, len(f) - 1))
+        f[i] ^= 1 << draw(st.integers(0, 7))
+    elif how == "truncate":
+        f = f[:draw(st.integers(0, len(f) - 1))]
+    elif how == "length":
+        f[1] = draw(st.integers(0, 255).filter(lambda v: v != plen))
+    elif how == "crc":
+        f[10 + plen + draw(st.integers(0, 1))] ^= draw(st.integers(1, 255))
+    elif how == "sig" and f[2] & 1:
+        f[-1 - draw(st.integers(0, 12))] ^= draw(st.integers(1, 255))
+    elif how == "flags":
+        f[2] |= draw(st.sampled_from([2, 4, 0x80]))
+    elif how == "magic":
+        f[0] = draw(st.sampled_from([0xFE, 0x55, 0x00]))
+    else:
+        mid = draw(st.sampled_from(UNKNOWN_IDS + COMMON_IDS))
+        f[7:10] = mid.to_bytes(3, "little")
+    return bytes(f)
+
+
+@st.composite
+def piece(draw, history: list) -> tuple[bytes, bool]:
+    """Some bytes of a datagram, and whether they may be accepted as harmless frames."""
+    kind = draw(st.sampled_from(["random", "fd", "frame", "frame", "frame", "replay"]))
+    if kind == "random":
+        return draw(st.binary(max_size=200)), False
+    if kind == "fd":
+        return b"\xfd" + draw(st.binary(max_size=40)), False
+    if kind == "replay" and history:
+        return draw(st.sampled_from(history)), True
+    msg, harmless = draw(message())
+    key = draw(st.sampled_from([KEY, KEY, WRONG_KEY, None]))
+    ts = TS0 + draw(st.one_of(st.integers(-10**7, 10**7), st.sampled_from([-TS0, 1 - TS0])))
+    frame = _pack(msg, key, sysid=draw(st.sampled_from([255, 7, 1])),
+                  compid=draw(st.sampled_from([190, 0])), link_id=draw(st.integers(1, 3)),
+                  ts=ts, seq=draw(st.integers(0, 255)))
+    if draw(st.booleans()) or key is KEY and not harmless:  # never a valid harmful frame
+        return draw(mutated(frame)), False
+    if key is KEY and harmless:
+        history.append(frame)
+    return frame, harmless or key is not KEY
+
+
+@st.composite
+def datagram(draw, history: list) -> tuple[bytes, bool]:
+    kind = draw(st.sampled_from(["pieces", "pieces", "pieces", "empty", "oversize"]))
+    if kind == "empty":
+        return b"", True
+    parts = draw(st.lists(piece(history), min_size=1, max_size=4))
+    data = b"".join(p for p, _ in parts)
+    if kind == "oversize":
+        data = (data * (1 + 1100 // max(1, len(data))))[:draw(st.integers(1025, 1500))]
+    return data, all(ok for _, ok in parts)
+
+
+@st.composite
+def batch(draw) -> list[list[tuple[bytes, bool]]]:
+    history: list[bytes] = []
+    return draw(st.lists(st.lists(datagram(history), max_size=3), min_size=1, max_size=24))
+
+
+# -- the session: the firmware in the rig, the model beside it ----------------------------------
+
+class Session:
+    def __init__(self, micropython: str):
+        self.rig = Rig(micropython, N)
+        self.rig.heartbeats = False
+        self.model = LinkModel(KEY, n=N)
+        self.fifo: list[int] = []
+        self.listing = None             # the next PARAM_VALUE index of a list being streamed
+        self.values = param_values()
+        self.ids = param_ids()
+        self.driver_ts = TS0
+        self.driver_seq = 0
+        self.applied = 0
+        self.arming = False
+        self.log: list = []
+
+    def driver_setpoint(self) -> bytes:
+        self.driver_ts += 1
+        self.driver_seq += 1
+        msg = M.MAVLink_arm_setpoint_message(0, self.driver_seq, N, Q_DES + [0.0] * 3,
+                                             [0.0] * 9, [0.0] * 9)
+        return _pack(msg, KEY, ts=self.driver_ts, seq=self.driver_seq & 0xFF)
+
+    def driver_command(self, cmd: int, p1: float) -> bytes:
+        self.driver_ts += 1
+        return _pack(_command(1, cmd, p1), KEY, ts=self.driver_ts)
+
+    def cycle(self, datagrams: list[bytes]):
+        """One cycle with these link datagrams; the firmware's telemetry and replies checked
+        against the model's."""
+        self.rig.pending += datagrams
+        self.model.rejected = 0
+        acks, values = [], []
+        for d in self.rig.pending:
+            for a in self.model.datagram(d):
+                self._effect(a, acks, values)
+        self.log.append(list(self.rig.pending))
+        if self.fifo:
+            self.applied = self.fifo.pop(0)
+        if self.listing is not None:
+            for _ in range(4):
+                values.append((self.listing, self.values[self.listing]))
+                self.listing += 1
+                if self.listing == len(self.values):
+                    self.listing = None
+                    break
+        _, _, tel = self.rig.cycle(q=Q)
+        got = self.rig.received
+        st_ = next(m for m in got if m.get_type() == "ARM_STATUS")
+        js = next(m for m in got if m.get_type() == "ARM_JOINT_STATE")
+        c = self.model.counts
+        where = f"cycle {self.rig.k - 1}; datagrams {self.log[-1]!r}"
+        assert (st_.rejected_unsigned, st_.rejected_signature, st_.rejected_replay,
+                st_.bad_messages) == (c["unsigned"], c["signature"], c["replay"],
+                                      c["bad"] & 0xFFFF), where
+        assert bool(st_.reason & EV_BAD_LINK) == bool(self.model.rejected), where
+        assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == acks, \
+            where
+        assert [(m.param_index, m.param_value) for m in got
+                if m.get_type() == "PARAM_VALUE"] == values, where
+        assert not [m for m in got if m.get_type() == "STATUSTEXT"], where
+        assert (js.setpoint_seq, js.queued) == (self.applied & 0x3FFFFFFF, len(self.fifo)), \
+            where
+        return tel
+
+    def _effect(self, a, acks: list, values: list) -> None:
+        """What an accepted frame does in TRACKING (docs/link.md)."""
+        f = a.fields
+        if a.name == "ARM_SETPOINT":
+            assert f["q_des"][:N] == Q_DES, "the generator signed a setpoint it should not"
+            if len(self.fifo) >= FIFO:
+                self.model.counts["bad"] += 1   # the FIFO full: dropped
+                self.model.rejected += 1
+            else:
+                self.fifo.append(f["seq"])
+        elif a.name == "COMMAND_LONG":
+            cmd, p1 = f["command"], f["param1"]
+            assert (cmd, p1) in HARMLESS_COMMANDS or p1 != p1, \
+                f"the generator signed a command it should not: {cmd} {p1}"
+            acks.append((cmd, R_ACCEPTED if self.arming else expected_ack(cmd, p1)))
+        elif a.name == "PARAM_SET":
+            raise AssertionError("the generator signed a PARAM_SET for us")
+        elif a.name == "PARAM_REQUEST_READ":
+            i = f["param_index"]
+            if i < 0:
+                pid = f["param_id"].ljust(16, b"\0")
+                i = next((k for k, x in enumerate(self.ids) if x.ljust(16, b"\0") == pid), -1)
+            if 0 <= i < len(self.values):
+                values.append((i, self.values[i]))
+        elif a.name == "PARAM_REQUEST_LIST":
+            self.listing = 0
+
+    def driver_heartbeat(self) -> bytes:
+        self.driver_ts += 1
+        return _pack(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), KEY, ts=self.driver_ts)
+
+    def start_tracking(self) -> None:
+        self.rig.pending = []                   # the driver's own frames only (its stream)
+        assert self.cycle([self.driver_heartbeat()]).state == "IDLE"     # BOOT → IDLE
+        self.arming = True
+        assert self.cycle([self.driver_command(400, 1.0)]).state == "ARMED"
+        self.arming = False
+        for _ in range(2):
+            assert self.cycle([self.driver_setpoint()]).state == "TRACKING"
+
+    def close(self) -> dict:
+        s = summary_fields(self.rig.close())
+        c = self.model.counts
+        assert (s["bad_link"], s["rejected_unsigned"], s["rejected_signature"],
+                s["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
+                                                                    "signature", "replay"))
+        return s
+
+
+def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -> None:
+    """`where`: the driver's setpoint's place among each cycle's datagrams (after the junk)."""
+    s = Session(micropython)
+    try:
+        s.start_tracking()
+        for datagrams in cycles:
+            junk = [d for d, _ in datagrams]
+            at = min(where, len(junk))
+            tel = s.cycle(junk[:at] + [s.driver_setpoint()] + junk[at:])
+            assert tel.state == "TRACKING" and tel.reason & 0x30FF == 0, tel
+    finally:
+        summary = s.close()
+    assert summary["heap_locked"] == "1" and summary["allocated"] == "0", summary
+    assert int(summary["reason"], 16) & 0x40 == 0, summary      # R_ALLOC: nothing allocated
+
+
+@BUDGET
+@given(cycles=batch(), where=st.sampled_from([99, 99, 0, 1]))
+def test_fuzz_firmware_link(micropython, cycles, where):
+    _run(micropython, cycles, where)
+
+
+# -- the findings, each with its concrete input --------------------------------------------------

@@ -205,6 +205,8 @@ class Hardware:
         if self.peer is None:
             return 0
         got = recv_once(self.link, buf)
+        while got == 0:     # an empty datagram: skipped (0 would end the cycle's link drain)
+            got = recv_once(self.link, buf)
         return got if got else 0
 
     def link_send(self, buf, n):

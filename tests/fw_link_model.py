@@ -76,13 +76,15 @@ class LinkModel:
                                                       bad=0))
     streams: list = field(default_factory=lambda: [None] * STREAMS)  # [key, ts] or None
     rejected: int = 0      # rejections in the current cycle (the EV_BAD_LINK event)
+    n: int = 6             # the arm's joints (an ARM_SETPOINT's n must be this)
 
     def datagram(self, data: bytes) -> list[Accepted]:
         """One datagram: the frames accepted, in order (the counters updated)."""
         if not data:
             return []
         if len(data) > RX_LEN:
-            return self._refuse("bad")
+            self._refuse("bad")
+            return []
         out = []
         at = 0
         while at < len(data):
@@ -100,10 +102,9 @@ class LinkModel:
                 out.append(got)
         return out
 
-    def _refuse(self, counter: str) -> list:
+    def _refuse(self, counter: str) -> None:
         self.counts[counter] += 1
         self.rejected += 1
-        return []
 
     def _frame(self, f: bytes) -> Accepted | None:
         plen = f[1]
@@ -138,5 +139,3 @@ class LinkModel:
         if not signed and name not in UNSIGNED_OK:
             return None
         return Accepted(name, signed, f[5], values)
-
-    n: int = 6

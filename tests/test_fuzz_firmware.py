@@ -304,12 +304,7 @@ class Session:
             assert self.cycle([self.driver_setpoint()]).state == "TRACKING"
 
     def close(self) -> dict:
-        s = summary_fields(self.rig.close())
-        c = self.model.counts
-        assert (s["bad_link"], s["rejected_unsigned"], s["rejected_signature"],
-                s["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
-                                                                    "signature", "replay"))
-        return s
+        return summary_fields(self.rig.close())
 
 
 def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -> None:
@@ -324,6 +319,10 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -
             assert tel.state == "TRACKING" and tel.reason & 0x30FF == 0, tel
     finally:
         summary = s.close()
+    c = s.model.counts
+    assert (summary["bad_link"], summary["rejected_unsigned"], summary["rejected_signature"],
+            summary["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
+                                                                     "signature", "replay"))
     assert summary["heap_locked"] == "1" and summary["allocated"] == "0", summary
     assert int(summary["reason"], 16) & 0x40 == 0, summary      # R_ALLOC: nothing allocated
 
@@ -335,3 +334,8 @@ def test_fuzz_firmware_link(micropython, cycles, where):
 
 
 # -- the findings, each with its concrete input --------------------------------------------------
+
+def test_found_an_empty_datagram_does_not_end_the_link_drain(micropython):
+    """Found by test_fuzz_firmware_link: an empty datagram made link_recv answer 0 ("nothing
+    waiting"): the setpoint behind it waited a cycle (a stream of them: HOLD)."""
+    _run(micropython, [[(b"", True)], [(b"", True), (b"", True), (b"\0", False)]], 99)

@@ -143,7 +143,7 @@ class Link:
         self.st = bytearray(tvmav.STATE_LEN)
         if key is not None:
             tvmav.set_key(self.st, key, link_id, timestamp or bytes(6))
-        self.rx = bytearray(RX_LEN)
+        self.rx = bytearray(RX_LEN + 1)   # one byte more: a longer datagram shows (dropped)
         self.rx_n = 0       # bytes of the datagram in rx
         self.rx_at = 0      # where its next frame starts
         self.pay = bytearray(PAY_LEN)   # the payload of the frame `next` returned

@@ -186,7 +186,7 @@ class Hardware:
         if self.peer is not None:
             return
         try:
-            data, addr = self.link.recvfrom(1024)
+            data, addr = self.link.recvfrom(2048)   # longer than the link buffer: it shows
         except OSError:
             return
         self.peer = addr

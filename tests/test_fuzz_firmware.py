@@ -339,3 +339,12 @@ def test_found_an_empty_datagram_does_not_end_the_link_drain(micropython):
     """Found by test_fuzz_firmware_link: an empty datagram made link_recv answer 0 ("nothing
     waiting"): the setpoint behind it waited a cycle (a stream of them: HOLD)."""
     _run(micropython, [[(b"", True)], [(b"", True), (b"", True), (b"\0", False)]], 99)
+
+
+def test_found_an_oversize_datagram_is_dropped_whole(micropython):
+    """Found by test_fuzz_firmware_link: a datagram over the 1024-byte buffer was read cut to
+    1024 bytes and the whole frames in them taken; it is dropped and counted once."""
+    frames = b"".join(_pack(_command(1, 9999, 0.0), KEY, link_id=1, ts=TS0 + i)
+                      for i in range(30))
+    assert len(frames) > 1024
+    _run(micropython, [[(frames, False)], [(frames[:1024], False)]], 99)

@@ -12,7 +12,7 @@ ever validly signed, so nothing may change it); the driver's setpoint after the 
 still taken (resync). At the end the loop allocated nothing (heap locked throughout).
 
 One firmware process runs a batch of cycles (an example); the budget: TVUDE_FUZZ_EXAMPLES
-(150 by default) / 6 batches of up to 24 cycles."""
+(150 by default) / 4 batches of 4 to 24 cycles."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ import pytest
 from fw_fixtures import firmware, skip_unless
 from fw_link_model import LinkModel, known, msgid_of
 from fw_rig_driver import KEY, Rig, summary_fields
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis import strategies as st
 from tvude.host import mav
 
@@ -32,7 +32,7 @@ Q_DES = [0.12, 0.28, -0.2, 0.41, 0.02, 0.5]
 FIFO = 32
 WRONG_KEY = bytes(range(1, 33))
 TS0 = mav.timestamp_now()
-EXAMPLES = max(4, int(os.environ.get("TVUDE_FUZZ_EXAMPLES", 150)) // 6)
+EXAMPLES = max(4, int(os.environ.get("TVUDE_FUZZ_EXAMPLES", 150)) // 4)
 BUDGET = settings(max_examples=EXAMPLES, deadline=None, phases=[Phase.explicit, Phase.reuse,
                   Phase.generate, Phase.target, Phase.shrink],
                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
@@ -194,7 +194,7 @@ def datagram(draw, history: list) -> tuple[bytes, bool]:
 @st.composite
 def batch(draw) -> list[list[tuple[bytes, bool]]]:
     history: list[bytes] = []
-    return draw(st.lists(st.lists(datagram(history), max_size=3), min_size=1, max_size=24))
+    return draw(st.lists(st.lists(datagram(history), max_size=3), min_size=4, max_size=24))
 
 
 # -- the session: the firmware in the rig, the model beside it ----------------------------------
@@ -230,10 +230,10 @@ class Session:
         against the model's."""
         self.rig.pending += datagrams
         self.model.rejected = 0
-        acks, values = [], []
+        acks, values, texts = [], [], []
         for d in self.rig.pending:
             for a in self.model.datagram(d):
-                self._effect(a, acks, values)
+                self._effect(a, acks, values, texts)
         self.log.append(list(self.rig.pending))
         if self.fifo:
             self.applied = self.fifo.pop(0)
@@ -258,13 +258,14 @@ class Session:
             where
         assert [(m.param_index, m.param_value) for m in got
                 if m.get_type() == "PARAM_VALUE"] == values, where
-        assert not [m for m in got if m.get_type() == "STATUSTEXT"], where
+        assert [m.text for m in got if m.get_type() == "STATUSTEXT"] == texts, where
         assert (js.setpoint_seq, js.queued) == (self.applied & 0x3FFFFFFF, len(self.fifo)), \
             where
         return tel
 
-    def _effect(self, a, acks: list, values: list) -> None:
+    def _effect(self, a, acks: list, values: list, texts: list) -> None:
         """What an accepted frame does in TRACKING (docs/link.md)."""
+        event(f"accepted {a.name}")
         f = a.fields
         if a.name == "ARM_SETPOINT":
             assert f["q_des"][:N] == Q_DES, "the generator signed a setpoint it should not"
@@ -279,7 +280,7 @@ class Session:
                 f"the generator signed a command it should not: {cmd} {p1}"
             acks.append((cmd, R_ACCEPTED if self.arming else expected_ack(cmd, p1)))
         elif a.name == "PARAM_SET":
-            raise AssertionError("the generator signed a PARAM_SET for us")
+            self.param_set(a.fields, values, texts)
         elif a.name == "PARAM_REQUEST_READ":
             i = f["param_index"]
             if i < 0:
@@ -289,6 +290,9 @@ class Session:
                 values.append((i, self.values[i]))
         elif a.name == "PARAM_REQUEST_LIST":
             self.listing = 0
+
+    def param_set(self, fields: dict, values: list, texts: list) -> None:
+        raise AssertionError("the generator signed a PARAM_SET for us")
 
     def driver_heartbeat(self) -> bytes:
         self.driver_ts += 1
@@ -320,6 +324,9 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -
     finally:
         summary = s.close()
     c = s.model.counts
+    for k, v in c.items():
+        if v:
+            event(f"refused: {k}")
     assert (summary["bad_link"], summary["rejected_unsigned"], summary["rejected_signature"],
             summary["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
                                                                      "signature", "replay"))

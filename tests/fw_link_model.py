@@ -31,10 +31,6 @@ def known() -> dict[int, tuple[str, int]]:
     return {ids[name]: (name, m.mavlink_map[ids[name]].crc_extra) for name in FIRMWARE_MESSAGES}
 
 
-def msgid_of(name: str) -> int:
-    return next(i for i, (n, _) in known().items() if n == name)
-
-
 def fields(msgid: int, payload: bytes) -> dict:
     """The message's fields from a payload (MAVLink 2: zero-extended to the full length)."""
     cls = mav.dialect().mavlink_map[msgid]
@@ -43,7 +39,7 @@ def fields(msgid: int, payload: bytes) -> dict:
     out = {}
     for name, count, kind in zip(cls.ordered_fieldnames, cls.array_lengths,
                                  [cls.fieldtypes[cls.fieldnames.index(f)]
-                                  for f in cls.ordered_fieldnames]):
+                                  for f in cls.ordered_fieldnames], strict=True):
         if count and kind != "char":
             out[name], flat = flat[:count], flat[count:]
         else:

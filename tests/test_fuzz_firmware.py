@@ -20,7 +20,7 @@ import os
 
 import pytest
 from fw_fixtures import firmware, skip_unless
-from fw_link_model import LinkModel, known, msgid_of
+from fw_link_model import LinkModel, known
 from fw_rig_driver import KEY, Rig, summary_fields
 from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis import strategies as st

@@ -175,10 +175,10 @@ def _file_task(path: Path, robot) -> Task:
         data = tomllib.loads(path.read_text())
     except OSError as exc:
         raise ModelError(f"task file {path}: {exc.strerror or exc}") from None
-    except ValueError:   # a NUL in the name: open() refuses it before the OS sees it
-        raise ModelError(f"task file {str(path)!r}: not a valid file name") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"task file {path}: not valid TOML: {exc}") from None
+    except ValueError:   # a NUL in the name: open() refuses it before the OS sees it
+        raise ModelError(f"task file {str(path)!r}: not a valid file name") from None
     unknown = set(data) - {"hold", "waypoint"}
     if unknown:
         raise ModelError(f"task file {path}: unknown key '{sorted(unknown)[0]}' (known: hold, "

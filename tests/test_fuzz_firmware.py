@@ -22,8 +22,9 @@ import pytest
 from fw_fixtures import firmware, skip_unless
 from fw_link_model import LinkModel, known
 from fw_rig_driver import KEY, Rig, summary_fields
-from hypothesis import HealthCheck, Phase, event, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context, event
 from tvude.host import mav
 
 N = 6
@@ -44,6 +45,12 @@ R_ACCEPTED, R_TEMP, R_DENIED, R_UNSUPPORTED = (M.MAV_RESULT_ACCEPTED,
 EV_BAD_LINK = 0x400
 UNKNOWN_IDS = sorted({0x1234, 50000, 9, 0xFFFFFF} - set(known()))
 COMMON_IDS = [1, 24, 33]          # the dialect's, not the firmware's: skipped
+
+
+def _event(text: str) -> None:
+    """A hypothesis event (the statistics' coverage of the paths), outside a test nothing."""
+    if currently_in_test_context():
+        event(text)
 
 
 @pytest.fixture(scope="module")
@@ -265,7 +272,7 @@ class Session:
 
     def _effect(self, a, acks: list, values: list, texts: list) -> None:
         """What an accepted frame does in TRACKING (docs/link.md)."""
-        event(f"accepted {a.name}")
+        _event(f"accepted {a.name}")
         f = a.fields
         if a.name == "ARM_SETPOINT":
             assert f["q_des"][:N] == Q_DES, "the generator signed a setpoint it should not"
@@ -326,7 +333,7 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -
     c = s.model.counts
     for k, v in c.items():
         if v:
-            event(f"refused: {k}")
+            _event(f"refused: {k}")
     assert (summary["bad_link"], summary["rejected_unsigned"], summary["rejected_signature"],
             summary["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
                                                                      "signature", "replay"))

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 from fw_fixtures import robot_and_params
-from hypothesis import event, given
+from hypothesis import given
 from hypothesis import strategies as st
-from test_fuzz_firmware import BUDGET, KEY, M, Session, _pack, micropython  # noqa: F401
+from test_fuzz_firmware import BUDGET, KEY, M, Session, _event, _pack, micropython  # noqa: F401
 from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
 from tvude.codegen.mavlink import _float32_up, param_entries, stability_ceilings
@@ -92,7 +92,7 @@ class ParamSession(Session):
     def param_set(self, f: dict, values: list, texts: list) -> None:
         pid = bytes(f["param_id"]).ljust(16, b"\0")
         if pid not in IDS:
-            event(T_UNKNOWN)
+            _event(T_UNKNOWN)
             texts.append(T_UNKNOWN)
             return
         i = IDS.index(pid)
@@ -113,7 +113,7 @@ class ParamSession(Session):
                 ControllerParams(robot.n, np.array(cand)).validate()
             except ModelError:
                 why = T_CORE
-        event(why or "applied")
+        _event(why or "applied")
         if why is None:
             self.table[i] = v
         values.append((i, f32(self.table[i])))

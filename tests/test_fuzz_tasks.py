@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_fuzz_loaders import BUDGET, NASTY, TOML_VALUE, _toml_literal
 from tvude.codegen.errors import ModelError
@@ -130,3 +130,42 @@ def test_found_task_strings_are_one_line_errors(default_arm, spec, message):
     with pytest.raises(ModelError) as exc:
         parse_task(spec, default_arm)
     assert str(exc.value).startswith(message) and "\n" not in str(exc.value)
+
+
+# -- the plan of an accepted task -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def ik(default_arm):
+    from tvude.host.ik import CartesianIK
+
+    return CartesianIK(default_arm, rate_hz=250.0)
+
+
+@settings(BUDGET, max_examples=max(6, BUDGET.max_examples // 15), deadline=None)
+@given(data=st.data())
+def test_fuzz_accepted_tasks_plan_within_limits(default_arm, ik, tmp_path_factory, data):
+    """An accepted file of one or two waypoints, planned from a random start within the
+    limits: setpoints finite and within the joint limits reaching every waypoint, or a
+    one-line ModelError naming a waypoint (unreachable, or the plan leaves the limits)."""
+    from tvude.host.tasks import plan_task
+
+    lo, hi = np.asarray(default_arm.q_min), np.asarray(default_arm.q_max)
+    wps = data.draw(st.lists(waypoint(default_arm), min_size=1, max_size=2))
+    path = tmp_path_factory.mktemp("task") / "task.toml"
+    path.write_text(_toml_file(0.1, [{**w, "duration": 0.3} for w in wps]))
+    task = _parse(str(path), default_arm, f"task file {path}")
+    if task is None:
+        return
+    u = data.draw(st.lists(st.floats(0.05, 0.95), min_size=default_arm.n,
+                           max_size=default_arm.n))
+    q_start = lo + np.asarray(u) * (hi - lo)
+    try:
+        sp = plan_task(task, default_arm, q_start, 250.0, ik)
+    except ModelError as exc:
+        assert "\n" not in str(exc) and "waypoint" in str(exc), str(exc)
+        return
+    assert np.all(np.isfinite(sp.q_des)) and np.all(np.isfinite(sp.qd_des))
+    assert np.all((sp.q_des >= lo - 1e-9) & (sp.q_des <= hi + 1e-9))
+    last = task.waypoints[-1]
+    if last.q is not None:
+        assert np.allclose(sp.q_des[-1], last.q, atol=1e-6)

@@ -3,7 +3,7 @@
 hypothesis fuzzers of tests/test_fuzz_*.py do with mutations of the shipped files, here with
 libFuzzer's mutations steered by the coverage of the tvude modules.
 
-    python tools/fuzz_atheris.py {urdf,toml,drives} [libFuzzer options, e.g. -runs=20000
+    python tools/fuzz_atheris.py {urdf,toml,drives,tasks} [libFuzzer options, e.g. -runs=20000
                                   -max_total_time=60 CORPUS_DIR]
 
 Any exception other than a ModelError of one line is a crash: atheris prints it and exits
@@ -30,6 +30,7 @@ with atheris.instrument_imports(include=["tvude"]):
     from tvude.fmu.plant import plant_values
     from tvude.host.drives import DriveEmulator
     from tvude.host.experiments import Settings, experiment_defaults
+    from tvude.host.tasks import parse_task
 
 ROBOTS = Path(__file__).resolve().parents[1] / "codegen" / "robots"
 WORK = Path(tempfile.mkdtemp(prefix="tvude-atheris-"))
@@ -84,8 +85,31 @@ def fuzz_drives(data: bytes) -> None:
     drives.apply(1e-3)
 
 
+_ROBOT = []
+
+
+def fuzz_tasks(data: bytes) -> None:
+    """A task file (the first byte 0: the bytes after it as a `--task` string instead)."""
+    if not _ROBOT:
+        _ROBOT.append(load_robot())
+    if data[:1] == b"\0":
+        spec = data[1:].decode("utf-8", "replace")
+    else:
+        path = WORK / "task.toml"
+        path.write_bytes(data)
+        spec = str(path)
+    _expect_clean(lambda: parse_task(spec, _ROBOT[0]))
+
+
+TASK_SEED = b"""hold = 1.0
+[[waypoint]]
+q = [0.0, 0.5, 1.1, 0.0, 0.9, 0.0]
+duration = 2.0
+[[waypoint]]
+position = [0.35, 0.10, 0.40]
+"""
 TARGETS = {"urdf": (fuzz_urdf, "default_arm.urdf"), "toml": (fuzz_toml, "default_arm.toml"),
-           "drives": (fuzz_drives, None)}
+           "drives": (fuzz_drives, None), "tasks": (fuzz_tasks, "task.toml")}
 
 
 def main() -> None:
@@ -96,7 +120,10 @@ def main() -> None:
     if seed and not any(not a.startswith("-") for a in args[1:]):
         corpus = WORK / "corpus"
         corpus.mkdir(exist_ok=True)
-        (corpus / seed).write_bytes((ROBOTS / seed).read_bytes())
+        (corpus / seed).write_bytes(TASK_SEED if seed == "task.toml" else
+                                    (ROBOTS / seed).read_bytes())
+        if seed == "task.toml":
+            (corpus / "joint").write_bytes(b"\0joint:elbow_pitch=1.2,5=30deg,duration=2")
         args.append(str(corpus))
     if not any(a.startswith("-artifact_prefix=") for a in args):
         args.append(f"-artifact_prefix={WORK}/")  # a crash's input, not in the caller's tree

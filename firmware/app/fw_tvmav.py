@@ -19,6 +19,7 @@ REPLAY = 4
 NO_KEY = 5
 _HEADER = 10
 _STREAMS = 8
+_TS_MAX = (1 << 48) - (1 << 40)   # a signed timestamp from here on would wrap this end's own
 _FMT = {66: "B", 98: "b", 72: "H", 104: "h", 73: "I", 105: "i", 81: "Q", 113: "q", 102: "f",
         100: "d"}
 
@@ -174,6 +175,8 @@ def accept(st, buf, off, extra):
     if _sig(st[0:32], buf[off:sig + 7]) != bytes(buf[sig + 7:sig + 13]):
         return BAD_SIGNATURE
     ts = _get48(buf, sig + 1)
+    if ts >= _TS_MAX:
+        return BAD_SIGNATURE
     sysid, compid, link = buf[off + 5], buf[off + 6], buf[sig]
     slot = oldest = -1
     for i in range(_STREAMS):

@@ -29,6 +29,9 @@
 #define ST_STREAMS 40
 #define STREAM_LEN 10
 #define STATE_LEN (ST_STREAMS + STREAMS * STREAM_LEN)
+// a signed frame's timestamp at or above this is refused: this end's own follows the accepted
+// ones, one up per frame it signs, and would wrap past 2^48 (2^40 units: years of frames)
+#define TS_MAX ((UINT64_C(1) << 48) - (UINT64_C(1) << 40))
 
 enum { OK_SIGNED = 0, OK_UNSIGNED = 1, BAD_CRC = 2, BAD_SIGNATURE = 3, REPLAY = 4, NO_KEY = 5 };
 
@@ -506,6 +509,9 @@ static mp_obj_t tvmav_accept(size_t n_args, const mp_obj_t *args) {
         return MP_OBJ_NEW_SMALL_INT(BAD_SIGNATURE);
     }
     uint64_t ts = get48(sig + 1);
+    if (ts >= TS_MAX) {
+        return MP_OBJ_NEW_SMALL_INT(BAD_SIGNATURE);
+    }
     uint8_t *slot = NULL, *oldest = NULL;
     for (int i = 0; i < STREAMS; ++i) {
         uint8_t *e = st + ST_STREAMS + i * STREAM_LEN;

@@ -16,6 +16,7 @@ from tvude.codegen.mavlink import FIRMWARE_MESSAGES, FIRMWARE_SYSID
 from tvude.host import mav
 
 RX_LEN = 1024            # the firmware's datagram buffer: a longer datagram is dropped
+TS_MAX = (1 << 48) - (1 << 40)   # a signed timestamp from here on: refused (would wrap)
 STREAMS = 8              # the replay table: (sysid, compid, link_id) streams kept
 SIGNED = 0x01            # MAVLINK_IFLAG_SIGNED, the only incompat flag
 SIG_LEN = 13
@@ -116,6 +117,8 @@ class LinkModel:
                 return self._refuse("signature")
             stream = (f[5], f[6], f[12 + plen])
             ts = int.from_bytes(f[13 + plen:19 + plen], "little")
+            if ts >= TS_MAX:
+                return self._refuse("signature")
             slot = next((s for s in self.streams if s is not None and s[0] == stream), None)
             if slot is not None and ts <= slot[1]:
                 return self._refuse("replay")

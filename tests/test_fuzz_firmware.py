@@ -20,7 +20,7 @@ import os
 
 import pytest
 from fw_fixtures import firmware, skip_unless
-from fw_link_model import LinkModel, known
+from fw_link_model import TS_MAX, LinkModel, known
 from fw_rig_driver import KEY, Rig, summary_fields
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -175,7 +175,8 @@ def piece(draw, history: list) -> tuple[bytes, bool]:
         return draw(st.sampled_from(history)), True
     msg, harmless = draw(message())
     key = draw(st.sampled_from([KEY, KEY, WRONG_KEY, None]))
-    ts = TS0 + draw(st.one_of(st.integers(-10**7, 10**7), st.sampled_from([-TS0, 1 - TS0])))
+    ts = TS0 + draw(st.one_of(st.integers(-10**7, 10**7), st.sampled_from(
+        [-TS0, 1 - TS0, TS_MAX - 1 - TS0, TS_MAX - TS0, 2**48 - 1 - TS0])))
     frame = _pack(msg, key, sysid=draw(st.sampled_from([255, 7, 1])),
                   compid=draw(st.sampled_from([190, 0])), link_id=draw(st.integers(1, 3)),
                   ts=ts, seq=draw(st.integers(0, 255)))
@@ -362,3 +363,14 @@ def test_found_an_oversize_datagram_is_dropped_whole(micropython):
                       for i in range(30))
     assert len(frames) > 1024
     _run(micropython, [[(frames, False)], [(frames[:1024], False)]], 99)
+
+
+def test_found_a_timestamp_at_the_48_bit_end_is_refused(micropython):
+    """Found by probing the link fuzzer's timestamps: a validly signed frame stamped 2^48 - 2
+    was taken, the firmware's own timestamp followed it and wrapped to 0 two frames later,
+    and the host refused every frame the firmware sent from then on. It is refused (counted
+    as rejected_signature) and the telemetry goes on; just below the limit is still taken."""
+    beat = M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    end = _pack(beat, KEY, link_id=2, ts=2**48 - 2)
+    below = _pack(beat, KEY, link_id=3, ts=TS_MAX - 1)
+    _run(micropython, [[(end, False)], [], [(below, True)], [], []], 99)

@@ -107,7 +107,11 @@ def parse_task(spec: str, robot) -> Task:
     if spec.startswith("joint:"):
         return _joint_task(spec[len("joint:"):], robot)
     path = Path(spec)
-    if path.suffix == ".toml" or path.is_file():
+    try:
+        named_file = path.suffix == ".toml" or path.is_file()
+    except OSError:    # e.g. a name too long for the OS (is_file lets that through)
+        named_file = False
+    if named_file:
         return _file_task(path, robot)
     raise ModelError(f"task {spec!r}: expected line, joint:J=ANGLE,... or a .toml file of "
                      "waypoints")

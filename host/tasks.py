@@ -257,7 +257,13 @@ def plan_task(task: Task, robot, q_start, rate: float, ik=None) -> Setpoints:
     else:
         segments.append(Hold(task.hold))
         labels.append("final hold")
-    plan = ik.run(Trajectory(segments), q_start)
+    try:
+        plan = ik.run(Trajectory(segments), q_start)
+    except ModelError as exc:   # the IK names its segment ("trajectory segment 2 ..."): the
+        m = re.match(r"trajectory segment (\d+)", str(exc))    # waypoint that made it too
+        if m is None or not 0 < int(m.group(1)) <= len(labels):
+            raise
+        raise ModelError(f"{labels[int(m.group(1)) - 1]}: {exc}") from None
     _check_plan(robot, plan, segments, labels)
     return Setpoints(plan.t, plan.q_des, plan.qd_des, plan.qdd_des)
 

@@ -18,6 +18,13 @@ from tvude.codegen.errors import ModelError
 from tvude.host.tasks import Task, parse_task
 
 
+def _event(text: str) -> None:
+    from hypothesis.control import currently_in_test_context, event
+
+    if currently_in_test_context():
+        event(text)
+
+
 def _parse(spec: str, robot, prefix: str) -> Task | None:
     try:
         task = parse_task(spec, robot)
@@ -125,6 +132,8 @@ def test_fuzz_task_files(default_arm, tmp_path_factory, data):
     ("joint:" + "9" * 5000 + "=1", "task joint: joint index 999"),   # int() refused it
     ("joint:\u0661=0.1", "task joint: joint index \u0661"),           # a non-ASCII digit
     ("\0.toml", "task file '\\x00.toml': not a valid file name"),   # open() refused it
+    ("joint" + "\xff" * 300 + "t.2", "task 'joint"),    # atheris: is_file's ENAMETOOLONG
+    ("x" * 300 + ".toml", "task file xxx"),                 # the same, read as a file
 ])
 def test_found_task_strings_are_one_line_errors(default_arm, spec, message):
     with pytest.raises(ModelError) as exc:
@@ -144,28 +153,54 @@ def ik(default_arm):
 @settings(BUDGET, max_examples=max(6, BUDGET.max_examples // 15), deadline=None)
 @given(data=st.data())
 def test_fuzz_accepted_tasks_plan_within_limits(default_arm, ik, tmp_path_factory, data):
-    """An accepted file of one or two waypoints, planned from a random start within the
-    limits: setpoints finite and within the joint limits reaching every waypoint, or a
-    one-line ModelError naming a waypoint (unreachable, or the plan leaves the limits)."""
+    """A file of one or two waypoints within the limits or the reach (the tool point of a
+    pose within them), accepted; planned from a random start within the limits: setpoints
+    finite and within the joint limits, ending at a joint waypoint, or a one-line ModelError
+    naming a waypoint (unreachable, or the plan leaves the limits)."""
     from tvude.host.tasks import plan_task
 
     lo, hi = np.asarray(default_arm.q_min), np.asarray(default_arm.q_max)
-    wps = data.draw(st.lists(waypoint(default_arm), min_size=1, max_size=2))
+    n = default_arm.n
+
+    def pose():   # within the limits (a continuous joint's: one turn)
+        a, b = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
+        return a + np.asarray(data.draw(st.lists(st.floats(0.0, 1.0), min_size=n,
+                                                 max_size=n))) * (b - a)
+
+    wps = []
+    for _ in range(data.draw(st.integers(1, 2))):
+        q = pose()    # a joint waypoint, or the tool point of one (within reach)
+        wps.append({"q": q.tolist()} if data.draw(st.booleans()) else
+                   {"position": np.asarray(default_arm.fk(q), dtype=float)[:3, 3].tolist()})
     path = tmp_path_factory.mktemp("task") / "task.toml"
-    path.write_text(_toml_file(0.1, [{**w, "duration": 0.3} for w in wps]))
+    fast = data.draw(st.booleans())   # a short duration, or the default (within the limits)
+    path.write_text(_toml_file(0.1, [{**w, "duration": 0.3} if fast else w for w in wps]))
     task = _parse(str(path), default_arm, f"task file {path}")
-    if task is None:
-        return
-    u = data.draw(st.lists(st.floats(0.05, 0.95), min_size=default_arm.n,
-                           max_size=default_arm.n))
-    q_start = lo + np.asarray(u) * (hi - lo)
+    assert task is not None, path.read_text()
+    q_start = pose()
     try:
         sp = plan_task(task, default_arm, q_start, 250.0, ik)
     except ModelError as exc:
         assert "\n" not in str(exc) and "waypoint" in str(exc), str(exc)
+        _event("refused: " + str(exc).split(": ", 2)[-1][:40])
         return
-    assert np.all(np.isfinite(sp.q_des)) and np.all(np.isfinite(sp.qd_des))
-    assert np.all((sp.q_des >= lo - 1e-9) & (sp.q_des <= hi + 1e-9))
+    _event("planned")
+    assert np.all(np.isfinite(sp.q)) and np.all(np.isfinite(sp.qd))
+    assert np.all((sp.q >= lo - 1e-9) & (sp.q <= hi + 1e-9))
     last = task.waypoints[-1]
     if last.q is not None:
-        assert np.allclose(sp.q_des[-1], last.q, atol=1e-6)
+        assert np.allclose(sp.q[-1], last.q, atol=1e-6)
+
+
+def test_found_a_too_fast_waypoint_is_named(default_arm, ik, tmp_path):
+    """Found by test_fuzz_accepted_tasks_plan_within_limits: a joint waypoint too far for its
+    duration was refused by the IK as "trajectory segment 1 ...", naming neither the file
+    nor the waypoint."""
+    from tvude.host.tasks import plan_task
+
+    path = tmp_path / "task.toml"
+    path.write_text("[[waypoint]]\nq = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]\nduration = 0.05\n")
+    with pytest.raises(ModelError) as exc:
+        plan_task(parse_task(str(path), default_arm), default_arm, np.zeros(6), 250.0, ik)
+    assert str(exc.value).startswith(f"task file {path}: waypoint 1: trajectory segment 1 "
+                                     "(joint move): joint wrist_roll reaches velocity")

@@ -219,7 +219,10 @@ def render_param_module(robot, params, settings) -> str:
              f"IDS = {ids!r}",
              f"LOW = {_floats(e['low'] for e in entries)}",
              f"HIGH = {_floats(e['high'] for e in entries)}   # the spec's range",
-             f"CEILING = {_floats(ceilings)}   # and the stability bound (codegen/gains.py)",
+             # float32s, as PARAM_SET's values: MicroPython reads a decimal only to within an
+             # ulp, which put a ceiling just below the float32 it is rounded up to
+             f"CEILING = array('d', array('f', {_floats(ceilings)}))   # and the stability "
+             "bound (codegen/gains.py)",
              f"LIVE = {bytes(int(e['live']) for e in entries)!r}",
              _const("KAPPA_AT", at["kappa"]), _const("KAPPA_MAX_AT", at["kappa_max"]),
              _const("LAM_AT", at["lam"]), _const("KP_AT", at["kp"]),

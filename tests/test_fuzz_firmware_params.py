@@ -148,3 +148,24 @@ def test_fuzz_param_set(micropython, armed, cycles):  # noqa: F811
     finally:
         summary = s.close()
     assert summary["heap_locked"] == "1" and summary["allocated"] == "0", summary
+
+
+def test_found_a_value_at_the_ceiling_is_applied(micropython):  # noqa: F811
+    """Found by test_fuzz_param_set: KAPPA_MAX_2 set to its ceiling exactly (the float32 the
+    stability bound is rounded up to) was refused as above it: MicroPython had read the
+    frozen ceiling's decimal an ulp low. At the ceiling: applied; one float32 above: not."""
+    at = [(pid, e["ceiling"], 9) for pid, e in zip(IDS, ENTRIES, strict=True)
+          if math.isfinite(e["ceiling"])]
+    above = [(pid, float(np.nextafter(np.float32(v), np.float32(np.inf))), k)
+             for pid, v, k in at]
+    assert len(at) >= 18   # kd, kappa_max, kappa per joint
+    s = ParamSession(micropython)
+    try:
+        s.rig.pending = []
+        s.cycle([s.driver_heartbeat()])
+        for i in range(0, len(at), 4):
+            s.send_sets(above[i:i + 4])
+            s.send_sets(at[i:i + 4])
+    finally:
+        s.close()
+    assert all(s.table[IDS.index(pid)] == v for pid, v, _ in at)

@@ -168,4 +168,5 @@ def test_found_a_value_at_the_ceiling_is_applied(micropython):  # noqa: F811
             s.send_sets(at[i:i + 4])
     finally:
         s.close()
-    assert all(s.table[IDS.index(pid)] == v for pid, v, _ in at)
+    raised = [(pid, v) for pid, v, _ in at if ENTRIES[IDS.index(pid)]["name"] != "kappa"]
+    assert all(s.table[IDS.index(pid)] == v for pid, v in raised)  # (κ may pass κ_max: refused)

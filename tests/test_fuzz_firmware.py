@@ -16,6 +16,7 @@ One firmware process runs a batch of cycles (an example); the budget: TVUDE_FUZZ
 
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
@@ -87,25 +88,30 @@ def _command(target: int, cmd: int, p1: float) -> object:
     return M.MAVLink_command_long_message(target, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0)
 
 
-HARMLESS_COMMANDS = [(9999, 0.0), (0, 0.0), (400, 1.0), (53750, 0.0), (53750, 2.0),
-                     (53750, 7.0), (53750, float("nan")), (53753, 5.0)]
-DANGEROUS_COMMANDS = [(400, 0.0), (53751, 0.0), (53752, 0.0), (53753, 1.0)]
+# per state the commands that change nothing there (with their answer, docs/link.md), and
+# those that would (ARM, DISARM, RESET, HOLD, SET_CONTROLLER, COMPLIANT): sent only spoilt
+NAN = float("nan")
+HARMLESS = {
+    "TRACKING": {(9999, 0.0): R_UNSUPPORTED, (0, 0.0): R_UNSUPPORTED, (400, 1.0): R_TEMP,
+                 (400, 5.0): R_DENIED, (53750, 0.0): R_TEMP, (53750, 2.0): R_TEMP,
+                 (53750, 7.0): R_DENIED, (53750, NAN): R_DENIED, (53753, 5.0): R_DENIED},
+    "IDLE": {(9999, 0.0): R_UNSUPPORTED, (400, 0.0): R_ACCEPTED, (400, 5.0): R_DENIED,
+             (53752, 0.0): R_TEMP, (53750, 7.0): R_DENIED, (53750, -1.0): R_DENIED,
+             (53753, 5.0): R_DENIED}}
+DANGEROUS = {"TRACKING": [(400, 0.0), (53751, 0.0), (53752, 0.0), (53753, 1.0)],
+             "IDLE": [(400, 1.0), (53751, 0.0), (53750, 1.0), (53753, 1.0)]}
 
 
-def expected_ack(cmd: int, p1: float) -> int:
-    """What the firmware answers in TRACKING (docs/link.md): nothing of these changes it."""
-    if cmd == 400:
-        return R_TEMP if p1 == 1.0 else R_DENIED
-    if cmd == 53750:
-        return R_TEMP if p1 in (0.0, 1.0, 2.0) else R_DENIED
-    if cmd == 53753:
-        return R_DENIED
-    return R_UNSUPPORTED
+def expected_ack(cmd: int, p1: float, state: str) -> int:
+    for (c, p), result in HARMLESS[state].items():
+        if c == cmd and (p == p1 or math.isnan(p) and math.isnan(p1)):
+            return result
+    raise AssertionError(f"the generator signed a command it should not: {cmd} {p1}")
 
 
 @st.composite
-def message(draw):
-    """(pymavlink message, harmless for us)."""
+def message(draw, state: str):
+    """(pymavlink message, harmless for us in `state`)."""
     kind = draw(st.sampled_from(["setpoint", "command", "danger", "read", "list", "heartbeat",
                                  "param_set", "status", "common"]))
     target = draw(st.sampled_from([0, 1, 1, 7, 255]))
@@ -115,10 +121,10 @@ def message(draw):
         return M.MAVLink_arm_setpoint_message(0, draw(st.integers(0, 2**32 - 1)), n,
                                               Q_DES + pad, [0.0] * 9, [0.0] * 9), True
     if kind == "command":
-        cmd, p1 = draw(st.sampled_from(HARMLESS_COMMANDS))
+        cmd, p1 = draw(st.sampled_from(sorted(HARMLESS[state], key=str)))
         return _command(target, cmd, p1), True
     if kind == "danger":
-        cmd, p1 = draw(st.sampled_from(DANGEROUS_COMMANDS))
+        cmd, p1 = draw(st.sampled_from(DANGEROUS[state]))
         return _command(target, cmd, p1), target not in (0, 1)
     if kind == "read":
         index = draw(st.integers(-2, len(param_ids()) + 2))
@@ -164,7 +170,7 @@ def mutated(draw, frame: bytes) -> bytes:
 
 
 @st.composite
-def piece(draw, history: list) -> tuple[bytes, bool]:
+def piece(draw, history: list, state: str) -> tuple[bytes, bool]:
     """Some bytes of a datagram, and whether they may be accepted as harmless frames."""
     kind = draw(st.sampled_from(["random", "fd", "frame", "frame", "frame", "replay"]))
     if kind == "random":
@@ -173,7 +179,7 @@ def piece(draw, history: list) -> tuple[bytes, bool]:
         return b"\xfd" + draw(st.binary(max_size=40)), False
     if kind == "replay" and history:
         return draw(st.sampled_from(history)), True
-    msg, harmless = draw(message())
+    msg, harmless = draw(message(state))
     key = draw(st.sampled_from([KEY, KEY, WRONG_KEY, None]))
     ts = TS0 + draw(st.one_of(st.integers(-10**7, 10**7), st.sampled_from(
         [-TS0, 1 - TS0, TS_MAX - 1 - TS0, TS_MAX - TS0, 2**48 - 1 - TS0])))
@@ -188,11 +194,11 @@ def piece(draw, history: list) -> tuple[bytes, bool]:
 
 
 @st.composite
-def datagram(draw, history: list) -> tuple[bytes, bool]:
+def datagram(draw, history: list, state: str) -> tuple[bytes, bool]:
     kind = draw(st.sampled_from(["pieces", "pieces", "pieces", "empty", "oversize"]))
     if kind == "empty":
         return b"", True
-    parts = draw(st.lists(piece(history), min_size=1, max_size=4))
+    parts = draw(st.lists(piece(history, state), min_size=1, max_size=4))
     data = b"".join(p for p, _ in parts)
     if kind == "oversize":
         data = (data * (1 + 1100 // max(1, len(data))))[:draw(st.integers(1025, 1500))]
@@ -200,9 +206,10 @@ def datagram(draw, history: list) -> tuple[bytes, bool]:
 
 
 @st.composite
-def batch(draw) -> list[list[tuple[bytes, bool]]]:
+def batch(draw, state: str) -> list[list[tuple[bytes, bool]]]:
     history: list[bytes] = []
-    return draw(st.lists(st.lists(datagram(history), max_size=3), min_size=4, max_size=24))
+    return draw(st.lists(st.lists(datagram(history, state), max_size=3), min_size=4,
+                         max_size=24))
 
 
 # -- the session: the firmware in the rig, the model beside it ----------------------------------
@@ -220,6 +227,7 @@ class Session:
         self.driver_seq = 0
         self.applied = 0
         self.arming = False
+        self.mode = "TRACKING"          # the state the firmware is kept in
         self.log: list = []
 
     def driver_setpoint(self) -> bytes:
@@ -284,9 +292,8 @@ class Session:
                 self.fifo.append(f["seq"])
         elif a.name == "COMMAND_LONG":
             cmd, p1 = f["command"], f["param1"]
-            assert (cmd, p1) in HARMLESS_COMMANDS or p1 != p1, \
-                f"the generator signed a command it should not: {cmd} {p1}"
-            acks.append((cmd, R_ACCEPTED if self.arming else expected_ack(cmd, p1)))
+            acks.append((cmd, R_ACCEPTED if self.arming else
+                         expected_ack(cmd, p1, self.mode)))
         elif a.name == "PARAM_SET":
             self.param_set(a.fields, values, texts)
         elif a.name == "PARAM_REQUEST_READ":
@@ -319,16 +326,25 @@ class Session:
         return summary_fields(self.rig.close())
 
 
-def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -> None:
-    """`where`: the driver's setpoint's place among each cycle's datagrams (after the junk)."""
+def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int,
+         state: str = "TRACKING") -> None:
+    """`where`: the driver's setpoint's place among each cycle's datagrams (after the junk);
+    `state`: TRACKING, or IDLE (the setpoints drained unused there)."""
     s = Session(micropython)
+    s.mode = state
     try:
-        s.start_tracking()
+        if state == "TRACKING":
+            s.start_tracking()
+        else:
+            s.rig.pending = []
+            assert s.cycle([s.driver_heartbeat()]).state == "IDLE"
         for datagrams in cycles:
             junk = [d for d, _ in datagrams]
             at = min(where, len(junk))
             tel = s.cycle(junk[:at] + [s.driver_setpoint()] + junk[at:])
-            assert tel.state == "TRACKING" and tel.reason & 0x30FF == 0, tel
+            status = next(m for m in s.rig.received if m.get_type() == "ARM_STATUS")
+            assert tel.state == state and tel.reason & 0x30FF == 0, tel
+            assert status.controller == 0, status        # no SET_CONTROLLER got through
     finally:
         summary = s.close()
     c = s.model.counts
@@ -343,9 +359,10 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int) -
 
 
 @BUDGET
-@given(cycles=batch(), where=st.sampled_from([99, 99, 0, 1]))
-def test_fuzz_firmware_link(micropython, cycles, where):
-    _run(micropython, cycles, where)
+@given(data=st.data(), where=st.sampled_from([99, 99, 0, 1]))
+@pytest.mark.parametrize("state", ["TRACKING", "IDLE"])
+def test_fuzz_firmware_link(micropython, state, data, where):
+    _run(micropython, data.draw(batch(state)), where, state)
 
 
 # -- the findings, each with its concrete input --------------------------------------------------

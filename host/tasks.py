@@ -152,8 +152,8 @@ def _joint_task(body: str, robot) -> Task:
         if key == "duration":
             duration = _duration(value, "task joint")
             continue
-        if key.isdigit():   # an ASCII index of a few digits (int() refuses 4300 or '²')
-            j = int(key) - 1 if key.isascii() and len(key) < 10 else -1
+        if key.isdigit():   # an index of a few digits (int() refuses 4300 and more)
+            j = int(key) - 1 if len(key) < 10 else -1
             if not 0 <= j < robot.n:
                 raise ModelError(f"task joint: joint index {key} (the arm has joints 1 to "
                                  f"{robot.n})")

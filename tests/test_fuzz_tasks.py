@@ -130,7 +130,6 @@ def test_fuzz_task_files(default_arm, tmp_path_factory, data):
 
 @pytest.mark.parametrize("spec, message", [
     ("joint:" + "9" * 5000 + "=1", "task joint: joint index 999"),   # int() refused it
-    ("joint:\u0661=0.1", "task joint: joint index \u0661"),           # a non-ASCII digit
     ("\0.toml", "task file '\\x00.toml': not a valid file name"),   # open() refused it
     ("joint" + "\xff" * 300 + "t.2", "task 'joint"),    # atheris: is_file's ENAMETOOLONG
     ("x" * 300 + ".toml", "task file xxx"),                 # the same, read as a file

@@ -107,7 +107,11 @@ def parse_task(spec: str, robot) -> Task:
     if spec.startswith("joint:"):
         return _joint_task(spec[len("joint:"):], robot)
     path = Path(spec)
-    if path.suffix == ".toml" or path.is_file():
+    try:
+        named_file = path.suffix == ".toml" or path.is_file()
+    except OSError:    # e.g. a name too long for the OS (is_file lets that through)
+        named_file = False
+    if named_file:
         return _file_task(path, robot)
     raise ModelError(f"task {spec!r}: expected line, joint:J=ANGLE,... or a .toml file of "
                      "waypoints")
@@ -148,8 +152,8 @@ def _joint_task(body: str, robot) -> Task:
         if key == "duration":
             duration = _duration(value, "task joint")
             continue
-        if key.isdigit():
-            j = int(key) - 1
+        if key.isdigit():   # an index of a few digits (int() refuses 4300 and more)
+            j = int(key) - 1 if len(key) < 10 else -1
             if not 0 <= j < robot.n:
                 raise ModelError(f"task joint: joint index {key} (the arm has joints 1 to "
                                  f"{robot.n})")
@@ -177,6 +181,8 @@ def _file_task(path: Path, robot) -> Task:
         raise ModelError(f"task file {path}: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(f"task file {path}: not valid TOML: {exc}") from None
+    except ValueError:   # a NUL in the name: open() refuses it before the OS sees it
+        raise ModelError(f"task file {str(path)!r}: not a valid file name") from None
     unknown = set(data) - {"hold", "waypoint"}
     if unknown:
         raise ModelError(f"task file {path}: unknown key '{sorted(unknown)[0]}' (known: hold, "
@@ -251,7 +257,13 @@ def plan_task(task: Task, robot, q_start, rate: float, ik=None) -> Setpoints:
     else:
         segments.append(Hold(task.hold))
         labels.append("final hold")
-    plan = ik.run(Trajectory(segments), q_start)
+    try:
+        plan = ik.run(Trajectory(segments), q_start)
+    except ModelError as exc:   # the IK names its segment ("trajectory segment 2 ..."): the
+        m = re.match(r"trajectory segment (\d+)", str(exc))    # waypoint that made it too
+        if m is None or not 0 < int(m.group(1)) <= len(labels):
+            raise
+        raise ModelError(f"{labels[int(m.group(1)) - 1]}: {exc}") from None
     _check_plan(robot, plan, segments, labels)
     return Setpoints(plan.t, plan.q_des, plan.qd_des, plan.qdd_des)
 

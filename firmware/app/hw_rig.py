@@ -186,7 +186,7 @@ class Hardware:
         if self.peer is not None:
             return
         try:
-            data, addr = self.link.recvfrom(1024)
+            data, addr = self.link.recvfrom(2048)   # longer than the link buffer: it shows
         except OSError:
             return
         self.peer = addr
@@ -205,6 +205,8 @@ class Hardware:
         if self.peer is None:
             return 0
         got = recv_once(self.link, buf)
+        while got == 0:     # an empty datagram: skipped (0 would end the cycle's link drain)
+            got = recv_once(self.link, buf)
         return got if got else 0
 
     def link_send(self, buf, n):

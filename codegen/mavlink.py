@@ -224,8 +224,19 @@ def render_param_module(robot, params, settings) -> str:
              _const("KAPPA_AT", at["kappa"]), _const("KAPPA_MAX_AT", at["kappa_max"]),
              _const("LAM_AT", at["lam"]), _const("KP_AT", at["kp"]),
              f"Q_MIN = {_floats(robot.q_min)}",
-             f"Q_MAX = {_floats(robot.q_max)}"]
+             f"Q_MAX = {_floats(robot.q_max)}",
+             *_stuck_encoder_lines(robot, 1.0 / float(params["T"][0]))]
     return "\n".join(lines) + "\n"
+
+
+def _stuck_encoder_lines(robot, rate: float) -> list[str]:
+    """The stuck-encoder test's constants (firmware/app/fw_feedback.py), for the bus's scales."""
+    from .bus import SCALES
+    from .stuck_encoder import render
+
+    table = robot.config.sections.get("bus", {}) or {}
+    return render(robot, rate, float(table.get("q_scale", SCALES["q_scale"])),
+                  float(table.get("tau_scale", SCALES["tau_scale"])))
 
 
 def write_firmware_modules(robot, params, settings, out: Path) -> list[Path]:

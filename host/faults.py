@@ -71,7 +71,7 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "cycle (below the tracking bound: nothing to detect, nothing may break)", "track",
               bus={"glitch_joint": j, "glitch": 0.02, "glitch_cycles": 1}),
         Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
-              "hold", bus={"stuck_joint": j}),
+              "fault", bus={"stuck_joint": j}),
         Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
               plant={"encoder_resolution": 2 * np.pi / 4096}),
         Fault("drive_silent", "bus", f"drive {j + 1} stops answering (no feedback, commands "
@@ -462,10 +462,11 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
     detail = []
     if inj.trip is not None:
         detail.append(f"supervisor {inj.trip.watch}: {inj.trip.cause}")
-    reasons = np.bitwise_or.reduce(np.asarray(inj.reasons[k0:], dtype=np.int64) & 0xFF) \
-        if len(inj.reasons) > k0 else 0
+    from .supervisor import LATCHED_REASONS, reason_text
+
+    reasons = np.bitwise_or.reduce(np.asarray(inj.reasons[k0:], dtype=np.int64)
+                                   & LATCHED_REASONS) if len(inj.reasons) > k0 else 0
     if reasons:
-        from .supervisor import reason_text
 
         detail.append(f"firmware {reason_text(int(reasons))}")
     if inj.rejected_after is not None:

@@ -40,6 +40,7 @@
       <entry value="2048" name="ARM_REASON_OVERRUN"><description>A tick was missed this cycle.</description></entry>
       <entry value="4096" name="ARM_REASON_LIMIT"><description>The firmware's own joint-limit guard acted.</description></entry>
       <entry value="8192" name="ARM_REASON_SUPERVISOR"><description>The host's supervisor asked for this state.</description></entry>
+      <entry value="16384" name="ARM_REASON_ENCODER_STUCK"><description>A joint's encoder stuck (its position frozen while the joint must move): FAULT with the drives disabled.</description></entry>
     </enum>
     <enum name="MAV_CMD">
       <entry value="53750" name="ARM_CMD_SET_CONTROLLER" hasLocation="false" isDestination="false">

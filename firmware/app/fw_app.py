@@ -11,11 +11,15 @@ At a lower rate, TELEMETRY_DECIMATION cycles apart: the telemetry datagram (ever
 rig). On transitions only: enable/disable frames.
 
 Watchdog bounds, from the rate (fw_build.RATE_HZ): a setpoint older than SETPOINT_MS, or a drive
-whose feedback is missing for FEEDBACK_MS, puts TRACKING/ARMED into HOLD on that cycle; HOLD
-holds the last good setpoint (zero velocity and acceleration: the core's gravity
-compensation and damping act); feedback missing for FEEDBACK_LOST_MS in HOLD is a FAULT. A
-drive fault bit, a STOP frame, or a non-finite value is a FAULT, latched until RESET; the
-torques are then the core's safe state (gravity compensation with damping), zero after a STOP.
+whose feedback is missing for FEEDBACK_MS (each drive's own age, fw_feedback: a frame late by
+less than that, on any drive, keeps tracking), puts TRACKING/ARMED into HOLD on that cycle;
+HOLD holds the last good setpoint (zero velocity and acceleration: the core's gravity
+compensation and damping act); a drive's feedback missing for FEEDBACK_LOST_MS in HOLD is a
+FAULT. A drive fault bit, a STOP frame, or a non-finite value is a FAULT, latched until RESET;
+the torques are then the core's safe state (gravity compensation with damping), zero after a
+STOP. A stuck encoder (fw_feedback.StuckEncoder) is a FAULT with the drives disabled: the loop
+is open, so their holding brakes hold the arm instead of torques computed from a frozen
+position.
 """
 
 import gc
@@ -27,6 +31,7 @@ import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
 from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control, all_finite
 from fw_drives import Drives
+from fw_feedback import FeedbackAges, StuckEncoder
 from fw_link import (
     BAD,
     COMMAND,
@@ -52,6 +57,7 @@ from fw_states import (
     IDLE,
     R_ALLOC,
     R_DRIVE_FAULT,
+    R_ENCODER_STUCK,
     R_FEEDBACK_LOST,
     R_FEEDBACK_TIMEOUT,
     R_HOST_LOST,
@@ -128,6 +134,9 @@ class App:
         self.control = Control(n)
         self.drives = Drives(hw, n, self.q, self.qd)
         self.stats = Stats(PERIOD_US)
+        self.ages = FeedbackAges(n)
+        self.stuck = StuckEncoder(n, self.drives.fb_of, self.drives.cmd_of)
+        self.stuck_joint = -1
         # slices are stored through memoryviews: an array's own slice store allocates a slice
         # object, a memoryview's does not (MP_TYPE_FLAG_SUBSCR_ALLOWS_STACK_SLICE)
         self.sp = memoryview(array("d", [0.0] * (3 * n)))      # the setpoint in use
@@ -356,11 +365,11 @@ class App:
         self.state = HOLD
 
     def _ages(self):
-        """Before the link is read: how many cycles since all feedback, since a setpoint."""
-        if self.drives.fresh():
-            self.fb_age = 0
-        elif self.fb_age < AGE_CAP:
-            self.fb_age += 1
+        """Before the link is read: the oldest drive's feedback age, cycles since a setpoint;
+        the stuck-encoder test on this cycle's frames."""
+        seen = self.drives.seen()
+        self.fb_age = self.ages.update(seen)
+        self.stuck_joint = self.stuck.update(seen)
         if self.sp_age < AGE_CAP:
             self.sp_age += 1
         if self.host_age < AGE_CAP:
@@ -377,6 +386,10 @@ class App:
         if d.faults:
             self._fault(R_DRIVE_FAULT)
         s = self.state
+        if self.stuck_joint >= 0 and (s == ARMED or s == TRACKING or s == HOLD):
+            self._fault(R_ENCODER_STUCK)
+            d.send_enable(False)         # open the loop: the drives' brakes hold the arm
+            s = FAULT
         if (s == ARMED or s == TRACKING) and self.host_age >= HOST_LOST_CYCLES:
             self._hold(R_HOST_LOST)
             s = HOLD

@@ -240,6 +240,10 @@ class Drives:
         """True if every joint's feedback arrived this cycle."""
         return self.routed[R_SEEN] == self.all_joints
 
+    def seen(self):
+        """The joints whose feedback arrived this cycle (bit mask)."""
+        return self.routed[R_SEEN]
+
     def new_cycle(self):
         self.routed[R_SEEN] = 0
         self.events_unknown = 0

@@ -25,4 +25,5 @@ EV_BAD_LINK = const(0x400)         # a malformed host-link datagram was dropped
 EV_OVERRUN = const(0x800)          # a tick was missed
 R_LIMIT = const(0x1000)            # the firmware's joint-limit guard acted (latched)
 R_SUPERVISOR = const(0x2000)       # the host's supervisor asked for HOLD (latched)
+R_ENCODER_STUCK = const(0x4000)    # a joint's encoder stuck: FAULT, drives off (latched)
 EV_LATCH_MASK = const(0xFF)

@@ -1,0 +1,94 @@
+"""The constants of the firmware's stuck-encoder test (firmware/app/fw_feedback.py), from the
+arm's inertia, torque and velocity limits, the control rate and the bus scales.
+
+The test: joint j's position bits changed last at speed v (the step over the cycles it took).
+A healthy joint cannot stop within less than v²/(2 a), a its largest possible deceleration;
+if its bits stay the same over a distance the joint must have travelled (two encoder quanta,
+the quantum learned from the smallest step seen), the encoder is stuck. The deceleration the
+firmware allows for is what it commands as braking, scaled by the largest (M⁻¹)_jj over the
+poses (the lightest the joint ever is), plus a budget for what it does not command: Stribeck
+friction at low speed, coupling from the other joints, gravity's change, a light contact —
+taken as OTHER_FRACTION of the joint's torque limit, or its breakaway friction (Coulomb +
+Stribeck) where that is more: a joint sliding already has its Coulomb friction in the torque
+balance, only the Stribeck rise is new when it slows down. Integers only: the firmware loop allocates
+nothing, so positions are in bus quanta (q_scale), times are cycles, and velocities and
+decelerations are fixed point (× 2^shift).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+OTHER_FRACTION = 0.1  # of τ_max,j: the torque the firmware does not command, allowed for
+POSES = 512           # poses sampled for max (M⁻¹)_jj (and q = 0), seeded: deterministic
+SMALL_INT = 1 << 29   # every product the firmware forms stays below this (a 32-bit small int)
+
+
+def max_inverse_inertia(robot, poses: int = POSES) -> np.ndarray:
+    """max over sampled poses of (M(q)⁻¹)_jj: how fast a unit torque on joint j can
+    accelerate it (joint ranges beyond ±π are sampled over ±π)."""
+    lo = np.maximum(np.asarray(robot.q_min, float), -np.pi)
+    hi = np.minimum(np.asarray(robot.q_max, float), np.pi)
+    rng = np.random.default_rng(0)
+    Q = np.vstack([np.zeros(robot.n), rng.uniform(lo, hi, (poses, robot.n))])
+    out = np.zeros(robot.n)
+    for q in Q:
+        out = np.maximum(out, np.diag(np.linalg.inv(np.asarray(robot.M(q), float))))
+    return out
+
+
+def budget_torque(robot) -> np.ndarray:
+    """N·m per joint the test allows for beside the commanded braking."""
+    return np.maximum(OTHER_FRACTION * np.asarray(robot.tau_max, float),
+                      np.asarray(robot.coulomb, float) + np.asarray(robot.stribeck, float))
+
+
+def constants(robot, rate: float, q_scale: float, tau_scale: float) -> dict:
+    """{name: value or per-joint list} for the firmware (tvude_params.py ENC_*)."""
+    T = 1.0 / rate
+    inv_m = max_inverse_inertia(robot)
+    per_bit = tau_scale * inv_m * T * T / q_scale             # quanta/cycle² per torque bit
+    other = budget_torque(robot) * inv_m * T * T / q_scale
+    vmax = np.ceil(np.asarray(robot.qd_max, float) * T / q_scale) + 1   # quanta/cycle
+    for shift in range(10, -1, -1):
+        f = 1 << shift
+        kb = np.ceil(per_bit * f)
+        a = np.maximum(np.ceil(other * f), 1)
+        # past this many cycles since the step before, the speed bound v - a dt/2 is ≤ 0
+        dt_max = np.floor(2 * vmax * f / a) + 1
+        biggest = max((vmax * f).max() + a.max() * dt_max.max(), kb.max() * 65536,
+                      dt_max.max() * f, 4 * vmax.max() * dt_max.max() * f)
+        if biggest < SMALL_INT:
+            break
+    return {"ENC_SHIFT": shift, "ENC_KB": [int(x) for x in kb], "ENC_A": [int(x) for x in a],
+            "ENC_VMAX": [int(x) for x in vmax], "ENC_DT_MAX": [int(x) for x in dt_max]}
+
+
+def speed_detected(robot, rate: float, q_scale: float, quantum: float) -> np.ndarray:
+    """The slowest speed (rad/s) per joint at which a sticking encoder is caught, with the
+    encoder's quantum `quantum` (rad): the stopping distance at the budget's deceleration,
+    from the speed bound v − a T/2, exceeds two quanta."""
+    c = constants(robot, rate, q_scale, 1e-3)
+    f = 1 << c["ENC_SHIFT"]
+    a = np.asarray(c["ENC_A"], float) / f * q_scale * rate * rate     # rad/s²
+    # (v − a T/2)² / (2a) = 2 quantum
+    return np.sqrt(4 * a * quantum) + a / (2 * rate)
+
+
+def render(robot, rate: float, q_scale: float, tau_scale: float) -> list[str]:
+    """The lines of tvude_params.py that carry the constants."""
+    c = constants(robot, rate, q_scale, tau_scale)
+    lines = [f"ENC_SHIFT = const({c['ENC_SHIFT']})   # fixed point of the stuck-encoder test"]
+    for key in ("ENC_KB", "ENC_A", "ENC_VMAX", "ENC_DT_MAX"):
+        lines.append(f"{key} = array('i', {c[key]})")
+    return lines
+
+
+def _check() -> None:   # pragma: no cover - a by-hand look at the default arm
+    from .model import load_robot
+
+    r = load_robot()
+    print(constants(r, 1000.0, 1e-6, 1e-3))
+    print(speed_detected(r, 1000.0, 1e-6, 2 * math.pi / 2**19))

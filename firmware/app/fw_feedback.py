@@ -1,0 +1,134 @@
+"""Each drive's feedback, supervised: how old it is (the watchdog's ages) and whether its
+encoder has stuck. Integers only (bus quanta, cycles, torque bits): the loop allocates nothing.
+
+Ages: a drive's feedback is 0 cycles old in a cycle its FB frame arrived, else one more than
+in the last cycle; `oldest` is the watchdog's age (fw_app: HOLD at FEEDBACK_CYCLES). So a
+frame up to FEEDBACK_CYCLES - 1 cycles late, on any drive, any cycle, keeps tracking; a drive
+silent for FEEDBACK_CYCLES cycles running holds the arm.
+
+Stuck encoder (constants from the arm: codegen/stuck_encoder.py, in tvude_params): when joint
+j's position bits change, the step over the cycles it took gives its speed, less what the
+allowed deceleration can have taken off since (the speed bound v). From then on, cycle by
+cycle, the distance it must at least have travelled is integrated at the largest deceleration
+it can have: the braking the firmware commands (its torque bits against those of the cycle of
+the change, the direction of motion counted) times max (M⁻¹)_jj, plus a budget for what the
+firmware does not command (ENC_A). When a fresh frame still has the same bits and that
+distance is two encoder quanta (the quantum: the smallest step seen on the joint), the
+encoder is stuck. A step faster than the joint's velocity limit is a glitch: no speed is
+inferred from it. A joint slower than the detectable speed when its encoder sticks
+(codegen/stuck_encoder.speed_detected) is not caught here.
+"""
+
+from array import array
+
+import tvude_params as prm
+from micropython import const
+
+# Position: int32, little endian, from byte 0 of an FB frame; Torque: int16 from byte 0 of a
+# CMD frame (codegen/bus.py LAYOUTS; the codec's unpack_fb reads the same bytes)
+AGE_CAP = const(1 << 20)
+
+
+class FeedbackAges:
+    def __init__(self, n):
+        self.n = n
+        self.age = array("i", [AGE_CAP] * n)
+        self.oldest = AGE_CAP
+
+    def update(self, seen):
+        """`seen`: the bit mask of the drives whose feedback arrived this cycle."""
+        age = self.age
+        oldest = 0
+        for j in range(self.n):
+            if seen & (1 << j):
+                a = 0
+            else:
+                a = age[j]
+                if a < AGE_CAP:
+                    a += 1
+            age[j] = a
+            if a > oldest:
+                oldest = a
+        self.oldest = oldest
+        return oldest
+
+
+def _position(b):
+    hi = b[3]
+    if hi & 0x80:
+        hi -= 256
+    return hi * 16777216 + (b[0] | (b[1] << 8) | (b[2] << 16))
+
+
+def _torque(b):
+    v = b[0] | (b[1] << 8)
+    return v - 65536 if v & 0x8000 else v
+
+
+class StuckEncoder:
+    def __init__(self, n, fb_of, cmd_of):
+        self.n = n
+        self.fb_of = fb_of        # each joint's last FB frame (fw_drives record)
+        self.cmd_of = cmd_of      # each joint's last CMD frame: the torque applied since
+        self.f = 1 << prm.ENC_SHIFT
+        self.last = array("i", [0] * n)     # the position bits at the last change
+        self.have = bytearray(n)
+        self.dt = array("i", [0] * n)       # cycles since the last change
+        self.dir = array("b", [0] * n)      # its direction, +1 / -1
+        self.tau_ref = array("i", [0] * n)  # the torque bits in its cycle
+        self.v = array("i", [0] * n)        # speed bound, quanta/cycle × f
+        self.x = array("i", [0] * n)        # distance it must have gone since, quanta × f
+        # the quantum: the smallest step seen; none yet: beyond any distance integrated
+        self.quantum = array("i", [prm.ENC_VMAX[j] * prm.ENC_DT_MAX[j] for j in range(n)])
+        self.joint = -1           # the joint found stuck (-1: none)
+
+    def update(self, seen):
+        """Once a cycle, after the frames: the first joint whose encoder is stuck, or -1."""
+        for j in range(self.n):
+            dt = self.dt[j]
+            if dt < prm.ENC_DT_MAX[j]:
+                self.dt[j] = dt + 1
+            v = self.v[j]
+            if v > 0:
+                self._coast(j, v)
+            if seen & (1 << j):
+                raw = _position(self.fb_of[j])
+                if not self.have[j]:
+                    self.have[j] = 1
+                    self.last[j] = raw
+                    self.dt[j] = 0
+                elif raw != self.last[j]:
+                    self._moved(j, raw)
+                elif self.x[j] >= 2 * self.quantum[j] * self.f:
+                    self.joint = j
+                    return j
+        return -1
+
+    def _coast(self, j, v):
+        b = self.dir[j] * (self.tau_ref[j] - _torque(self.cmd_of[j]))   # braking, bits
+        a = prm.ENC_A[j]
+        if b > 0:
+            a += b * prm.ENC_KB[j]
+        if v > a:
+            self.x[j] += v - a // 2
+            self.v[j] = v - a
+        else:
+            self.v[j] = 0     # it may have stopped: the rest (v²/2a) is not counted
+
+    def _moved(self, j, raw):
+        step = raw - self.last[j]
+        self.last[j] = raw
+        self.dir[j] = 1 if step > 0 else -1
+        if step < 0:
+            step = -step
+        dt = self.dt[j]
+        if step < self.quantum[j]:
+            self.quantum[j] = step
+        self.dt[j] = 0
+        self.x[j] = 0
+        self.tau_ref[j] = _torque(self.cmd_of[j])
+        v = 0
+        if dt < prm.ENC_DT_MAX[j] and step <= prm.ENC_VMAX[j] * dt:   # else: a glitch
+            f = self.f
+            v = (step // dt) * f + ((step % dt) * f) // dt - prm.ENC_A[j] * dt // 2
+        self.v[j] = v if v > 0 else 0

@@ -10,9 +10,9 @@ poses (the lightest the joint ever is), plus a budget for what it does not comma
 friction at low speed, coupling from the other joints, gravity's change, a light contact —
 taken as OTHER_FRACTION of the joint's torque limit, or its breakaway friction (Coulomb +
 Stribeck) where that is more: a joint sliding already has its Coulomb friction in the torque
-balance, only the Stribeck rise is new when it slows down. Integers only: the firmware loop allocates
-nothing, so positions are in bus quanta (q_scale), times are cycles, and velocities and
-decelerations are fixed point (× 2^shift).
+balance, only the Stribeck rise is new when it slows down. Integers only: the firmware loop
+allocates nothing, so positions are in bus quanta (q_scale), times are cycles, and velocities
+and decelerations are fixed point (× 2^shift).
 """
 
 from __future__ import annotations
@@ -68,13 +68,13 @@ def constants(robot, rate: float, q_scale: float, tau_scale: float) -> dict:
 
 def speed_detected(robot, rate: float, q_scale: float, quantum: float) -> np.ndarray:
     """The slowest speed (rad/s) per joint at which a sticking encoder is caught, with the
-    encoder's quantum `quantum` (rad): the stopping distance at the budget's deceleration,
-    from the speed bound v − a T/2, exceeds two quanta."""
+    encoder's quantum `quantum` (rad), steps every cycle: the stopping distance at the
+    budget's deceleration, from the speed bound (step − quantum)/T − a T/2, exceeds two quanta."""
     c = constants(robot, rate, q_scale, 1e-3)
     f = 1 << c["ENC_SHIFT"]
     a = np.asarray(c["ENC_A"], float) / f * q_scale * rate * rate     # rad/s²
-    # (v − a T/2)² / (2a) = 2 quantum
-    return np.sqrt(4 * a * quantum) + a / (2 * rate)
+    # (v − quantum/T − a T/2)² / (2a) = 2 quantum
+    return np.sqrt(4 * a * quantum) + a / (2 * rate) + quantum * rate
 
 
 def render(robot, rate: float, q_scale: float, tau_scale: float) -> list[str]:

@@ -16,7 +16,7 @@ Expected reactions:
              the fault-free run's peak error (the table gives the ratio of the two peaks)
   hold       the firmware goes to HOLD (its watchdog, or the host supervisor's hold)
   compliant  the supervisor's collision watch pins κ to κ_min and holds
-  fault      the firmware latches FAULT (safe torques)
+  fault      the firmware latches FAULT (safe torques; a stuck encoder: the drives off, braked)
 Each cell also reports whether a limit was crossed (position, velocity, torque), whether a NaN
 reached the log, and how many cycles the log is missing.
 """
@@ -36,20 +36,36 @@ FAULT_AT = 0.4        # s into the motion, every fault starts here
 @dataclass(frozen=True)
 class Fault:
     """One scenario. `expected` is one of EXPECTATIONS, or {controller: expectation} where a
-    controller differs (PD+FF has no d̂, so no collision watch)."""
+    controller differs (PD+FF has no d̂, so no collision watch); `why` the one-line reason
+    for it. `adds_error` (rad): what the fault adds to the measured error of joint
+    `bus["glitch_joint"]`; where the fault-free run's error there plus that exceeds the
+    supervisor's e_max, its tracking watch holds, as specified (one sample cannot tell a
+    glitch from an error), so the expectation is then "hold"."""
 
     name: str
     layer: str
     doc: str
     expected: str | dict
+    why: str = ""
     plant: dict = field(default_factory=dict)        # per-run FMU parameters
     events: tuple = ()                               # (seconds after FAULT_AT, input, value)
     bus: dict = field(default_factory=dict)          # BusInjector settings
     link: dict = field(default_factory=dict)         # LinkInjector settings
+    adds_error: float = 0.0
 
-    def expectation(self, controller: str) -> str:
-        return self.expected.get(controller, self.expected.get("*", "track")) \
+    def expectation(self, controller: str, base_e=None, k0: int = 0,
+                    e_max: float | None = None) -> str:
+        """The expected reaction; `base_e` (K, n) the fault-free run's error, `k0` the fault's
+        cycle, `e_max` the tracking watch's bound (for `adds_error`)."""
+        out = self.expected.get(controller, self.expected.get("*", "track")) \
             if isinstance(self.expected, dict) else self.expected
+        if out == "track" and self.adds_error and base_e is not None and e_max is not None:
+            j = self.bus["glitch_joint"]
+            cycles = self.bus.get("glitch_cycles", 1)
+            seen = np.abs(np.asarray(base_e)[k0:k0 + cycles, j] + self.adds_error)
+            if seen.size and seen.max() > e_max:
+                out = "hold"
+        return out
 
 
 def catalogue(robot) -> tuple[Fault, ...]:
@@ -58,43 +74,58 @@ def catalogue(robot) -> tuple[Fault, ...]:
     j = min(2, n - 1)  # the elbow on the default arm: the joint the paper shows most
     return (
         Fault("can_loss_random", "bus", "1 % of all frames lost, both directions, at random",
-              "track", bus={"loss": 0.01}),
+              "track", "a drive's feedback missing 3 cycles running is a 10⁻⁶ event, and a "
+              "command 10 running (the drives' timeout) never happens", bus={"loss": 0.01}),
         Fault("can_loss_burst", "bus", "every frame lost for 6 ms: longer than the firmware's "
               "feedback bound (3 ms), shorter than the drives' command timeout (10 ms)", "hold",
-              bus={"burst": 0.006}),
+              "the feedback watchdog (3 ms) holds; the drives, commanded again within their "
+              "10 ms, do not fault", bus={"burst": 0.006}),
         Fault("bus_off", "bus", "every frame lost for 30 ms: the drives time out and brake",
-              "fault", bus={"burst": 0.030}),
+              "fault", "past the drives' 10 ms command timeout they latch TIMEOUT and brake; "
+              "their fault bits are a FAULT", bus={"burst": 0.030}),
         Fault("delay_jitter", "bus", "5 % of the feedback frames a cycle late, and a "
               "second step of measurement delay in the plant", "track",
+              "a frame one cycle late is within each drive's 3-cycle feedback bound; the "
+              "gains keep the loop stable with a step more of delay (docs/stability.md)",
               plant={"delay_steps": 2}, bus={"jitter": 0.05}),
         Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 20 mrad for one "
-              "cycle (below the tracking bound: nothing to detect, nothing may break)", "track",
+              "cycle", "track", "one sample off by less than the tracking bound: nothing to "
+              "detect, nothing may break — unless the fault-free error there plus 20 mrad is "
+              "past e_max: then the tracking watch holds", adds_error=0.02,
               bus={"glitch_joint": j, "glitch": 0.02, "glitch_cycles": 1}),
         Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
-              "fault", bus={"stuck_joint": j}),
+              "fault", "the firmware's stuck-encoder test (the joint was moving, its bits stop "
+              "where it cannot have stopped) opens the loop: FAULT, drives off, brakes",
+              bus={"stuck_joint": j}),
         Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
+              "1.5 mrad counts are far inside e_max, and slow motion between counts is not a "
+              "stuck encoder (the test learns the quantum)",
               plant={"encoder_resolution": 2 * np.pi / 4096}),
         Fault("drive_silent", "bus", f"drive {j + 1} stops answering (no feedback, commands "
-              "ignored)", "fault", bus={"silent_joint": j}),
+              "ignored)", "fault", "its feedback age passes 3 ms (HOLD), then 50 ms "
+              "(FEEDBACK_LOST): FAULT", bus={"silent_joint": j}),
         Fault("host_link_loss", "link", "the setpoint stream stops", "hold",
-              link={"stop_stream": True}),
+              "no setpoint for 5 ms: the setpoint watchdog holds", link={"stop_stream": True}),
         Fault("forged_commands", "link", "DISARM and a controller change, sent "
-              "unsigned, wrongly signed and replayed", "track", link={"forge": True}),
+              "unsigned, wrongly signed and replayed", "track", "the signed link refuses all "
+              "six: nothing changes", link={"forge": True}),
         Fault("nan_setpoint", "link", "one setpoint with a NaN", "fault",
+              "a non-finite setpoint is a FAULT in the cycle it arrives",
               link={"nan_joint": j}),
         Fault("torque_saturation", "bus", "the drives clip at 60 % of their torque limit",
-              "track", bus={"limit_scale": 0.6}),
+              "track", "after the fault the motion needs at most 47 % of τ_max (joint 5): the "
+              "clip never acts — a drive limit below the firmware's is harmless, no more",
+              bus={"limit_scale": 0.6}),
         Fault("payload_drop", "plant", "the 1 kg payload released while moving", "track",
+              "the UDEs re-estimate d̂ within k; PD+FF's error from the payload goes away",
               events=((0.0, "payload_attached", False),)),
-        # PD+FF has no d̂: the push shows only as tracking error, ~20 N·m on the shoulder
-        # against K_p ≈ 80 N·m/rad, far past e_max, so its tracking watch holds
         Fault("collision", "plant", "a 40 N push down at the tip for 50 ms", {"pd": "hold",
-              "*": "compliant"}, events=((0.0, "wrench_fz", -40.0),
-                                         (0.05, "wrench_fz", 0.0))),
-        # PD+FF's error from a model error is Δg/K_p: half the shoulder's gravity torque over
-        # K_p is above e_max, so its tracking watch holds; the UDEs estimate the difference
+              "*": "compliant"}, "the UDEs' d̂ jumps: the collision watch; PD+FF has no d̂: "
+              "~20 N·m on the shoulder against K_p ≈ 80 N·m/rad is past e_max: its tracking "
+              "watch holds", events=((0.0, "wrench_fz", -40.0), (0.05, "wrench_fz", 0.0))),
         Fault("model_mismatch", "plant", "link masses +50 %, friction ×3",
-              {"pd": "hold", "*": "track"},
+              {"pd": "hold", "*": "track"}, "the UDEs estimate the difference; PD+FF's error "
+              "Δg/K_p (half the shoulder's gravity torque over K_p) is past e_max: it holds",
               plant={"mass_scale": [1.5] * n, "coulomb_scale": 3.0, "viscous_scale": 3.0}),
     )
 
@@ -381,8 +412,9 @@ def fault_cycle(bench) -> int:
 
 
 def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
-             seed: int = 0, supervise: bool = True) -> tuple[Cell, object]:
-    """One fault × controller through the rig; `fault` None is the fault-free run."""
+             seed: int = 0, supervise: bool = True, base_e=None) -> tuple[Cell, object]:
+    """One fault × controller through the rig; `fault` None is the fault-free run. `baseline`
+    the fault-free run's peak error, `base_e` its error signal (K, n)."""
     import tempfile
     from pathlib import Path
 
@@ -420,7 +452,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
             kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
             run = rig.run(controller, sp, events, **kw)
     e_max = sup.cfg.e_max if sup is not None else SupervisorConfig().e_max
-    return _cell(robot, f, controller, run, inj, k0, baseline, e_max), run
+    return _cell(robot, f, controller, run, inj, k0, baseline, e_max, base_e), run
 
 
 def _takes_gains(rig) -> bool:
@@ -430,7 +462,7 @@ def _takes_gains(rig) -> bool:
 
 
 def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
-          baseline: float | None, e_max: float) -> Cell:
+          baseline: float | None, e_max: float, base_e=None) -> Cell:
     sig = run.signals
     q, q_des = sig["q"], sig["q_des"]
     end = inj.reaction_k if inj.reaction_k is not None else len(q)
@@ -456,7 +488,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
     if end < len(q):
         drift = float(np.abs(q[end:] - q[end]).max())
     reaction = inj.reaction()
-    expected = f.expectation(controller)
+    expected = f.expectation(controller, base_e, k0, e_max)
     if reaction == "track" and peak > (baseline or 0.0) + TRACK_FRACTION * e_max:
         reaction = "degraded"
     detail = []
@@ -504,7 +536,8 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
         label = f"fault-free/{c} (1/{total})"
         if progress:
             progress(label, 0.0)
-        base, _ = run_cell(bench, None, c, firmware_cmd, None, seed)
+        base, base_run = run_cell(bench, None, c, firmware_cmd, None, seed)
+        base_e = base_run.signals["e"]
         done += 1
         if progress:
             progress(label, 1.0)
@@ -513,7 +546,8 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
             if progress:
                 progress(label, 0.0)
             try:
-                cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed)
+                cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed,
+                                   base_e=base_e)
             except ModelError as exc:   # the cell failed to run: recorded, the matrix goes on
                 cell = Cell(f.name, c, f.expectation(c), "error", float("nan"), [], False, -1,
                             str(exc), base.peak_e)

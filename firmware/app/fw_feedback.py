@@ -7,8 +7,9 @@ frame up to FEEDBACK_CYCLES - 1 cycles late, on any drive, any cycle, keeps trac
 silent for FEEDBACK_CYCLES cycles running holds the arm.
 
 Stuck encoder (constants from the arm: codegen/stuck_encoder.py, in tvude_params): when joint
-j's position bits change, the step over the cycles it took gives its speed, less what the
-allowed deceleration can have taken off since (the speed bound v). From then on, cycle by
+j's position bits change, the step less a quantum (the position is known to a quantum) over
+the cycles it took gives its speed, less what the allowed deceleration can have taken off
+since (the speed bound v). From then on, cycle by
 cycle, the distance it must at least have travelled is integrated at the largest deceleration
 it can have: the braking the firmware commands (its torque bits against those of the cycle of
 the change, the direction of motion counted) times max (M⁻¹)_jj, plus a budget for what the
@@ -129,6 +130,9 @@ class StuckEncoder:
         self.tau_ref[j] = _torque(self.cmd_of[j])
         v = 0
         if dt < prm.ENC_DT_MAX[j] and step <= prm.ENC_VMAX[j] * dt:   # else: a glitch
+            # the position is known to a quantum either side: the joint went at least
+            # step - quantum (a dither across one edge: nothing)
             f = self.f
-            v = (step // dt) * f + ((step % dt) * f) // dt - prm.ENC_A[j] * dt // 2
+            d = step - self.quantum[j]
+            v = (d // dt) * f + ((d % dt) * f) // dt - prm.ENC_A[j] * dt // 2
         self.v[j] = v if v > 0 else 0

@@ -10,6 +10,11 @@ what the fault must provoke, plus `tvude faults` as a user runs it.
   bus_off          30 ms without a frame → the drives time out and brake, FAULT; the arm
                    does not fall (no limit crossed)
   payload_drop     1 kg released while moving → tracking goes on within the stated bound
+  encoder_stuck    → FAULT (ENCODER_STUCK) in a few cycles, drives off, the brakes hold
+  delay_jitter     late frames within the per-drive bound → tracking goes on
+and, cycle by cycle through fw_rig_driver: per-drive feedback ages (late frames on every
+drive keep tracking, one silent drive holds within the bound), the stuck-encoder test (a
+moving joint frozen → FAULT within two cycles; the same joint braking as it can → none).
 The whole matrix (every fault × the three controllers) is `tvude faults`: docs/faults.md.
 """
 
@@ -119,3 +124,137 @@ def test_an_unknown_fault_is_one_line(fw_cmd, tmp_path, capsys):
                  str(tmp_path / "x")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and "gremlins" in err and "bus_off" in err
+
+
+# -- the firmware's feedback supervision, cycle by cycle (fw_rig_driver, the real firmware) --
+N = 6
+Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]
+FEEDBACK_CYCLES = 3          # fw_app: FEEDBACK_MS = 3 ms at 1 kHz
+R_FEEDBACK_TIMEOUT, R_ENCODER_STUCK = 0x02, 0x4000
+QUANTUM = 2 * np.pi / 2**19  # the default arm's encoder (fmu/plant.py encoder_resolution)
+
+
+@pytest.fixture
+def fw(fw_cmd):
+    from fw_rig_driver import Rig
+
+    r = Rig(fw_cmd[0], N)
+    yield r
+    r.close()
+
+
+def _feedback(rig, q, qd, joints):
+    """FB frames of `joints` only (the others' feedback missing this cycle)."""
+    import fw_frames
+    from fw_rig_driver import frame
+
+    defn = fw_frames.bus()[0]
+    return [frame(defn.ids("fb")[j], fw_frames.fb_frame(j, q[j], qd[j]),
+                  bus=defn.bus_of_joint[j], cycle=rig.k) for j in joints]
+
+
+def _cycle(rig, q, qd=None, joints=range(N)):
+    qd = [0.0] * N if qd is None else qd
+    return rig.cycle(q=q, qd=qd, setpoint_q=q, feedback=False,
+                     extra=_feedback(rig, q, qd, joints))
+
+
+def _tracking(rig):
+    from fw_rig_driver import ARM, command
+
+    _cycle(rig, Q)
+    rig.send_link(command(ARM))
+    assert _cycle(rig, Q)[2].state == "TRACKING"   # armed, and the setpoint came with it
+
+
+def test_late_frames_on_every_drive_keep_tracking(fw):
+    """Each cycle one drive's frame is missing (a different one each cycle), and drive 2's
+    twice running: every cycle lacks some feedback, no drive's is older than the bound. The
+    watchdog before (all drives fresh in a cycle) held on the third such cycle."""
+    _tracking(fw)
+    for k in range(40):
+        missing = {k % N} | ({1} if k in (21, 22) else set())
+        tel = _cycle(fw, Q, joints=[j for j in range(N) if j not in missing])[2]
+        assert tel.state == "TRACKING" and tel.reason & 0xFF == 0, (k, tel.state, tel.reason)
+
+
+def test_one_silent_drive_holds_within_the_bound(fw):
+    _tracking(fw)
+    states = [_cycle(fw, Q, joints=[0, 1, 3, 4, 5])[2] for _ in range(FEEDBACK_CYCLES + 1)]
+    assert [t.state for t in states] == ["TRACKING"] * (FEEDBACK_CYCLES - 1) + ["HOLD"] * 2
+    assert states[-1].reason & 0xFF == R_FEEDBACK_TIMEOUT
+
+
+def _quantised(x):
+    return round(x / QUANTUM) * QUANTUM
+
+
+def _move_elbow(rig, speeds):
+    """Joint 3 moved at each of `speeds` (rad/s) for a cycle, its encoder quantised; the
+    telemetry of each cycle and the enable frames sent."""
+    q = list(Q)
+    out, enables = [], []
+    import fw_frames
+
+    enable_ids = fw_frames.ids("enable")
+    pos = Q[2]
+    for v in speeds:
+        pos += v * 1e-3
+        q[2] = _quantised(pos)
+        qd = [0.0] * N
+        qd[2] = v
+        _, frames, tel = _cycle(rig, q, qd)
+        out.append(tel)
+        enables += [d for _, i, d in frames if i in enable_ids]
+    return out, enables
+
+
+def test_a_stuck_encoder_faults_and_disables_the_drives(fw):
+    """The elbow creeps (one quantum at a time: the encoder's quantum is learned), then moves
+    at 0.3 rad/s, then its position freezes: FAULT (ENCODER_STUCK) within two cycles — to
+    stop within two quanta (24 µrad) from 0.3 rad/s is 1900 rad/s², some 57 N·m on the
+    elbow's lightest inertia against its 15 N·m — and every drive is disabled in that cycle
+    (their brakes hold)."""
+    _tracking(fw)
+    tels, _ = _move_elbow(fw, [0.012] * 20 + [0.3] * 30)
+    assert {t.state for t in tels} == {"TRACKING"}
+    q = list(Q)
+    q[2] = tels[-1].q[2]
+    states, enables = [], []
+    import fw_frames
+
+    for _ in range(4):
+        _, frames, tel = _cycle(fw, q)                  # frozen, velocity 0
+        states.append(tel.state)
+        enables += [d for _, i, d in frames if i in fw_frames.ids("enable")]
+    assert states.index("FAULT") <= 1, states
+    assert states[-1] == "FAULT" and tel.reason & R_ENCODER_STUCK
+    assert enables == [b"\x00"] * N
+
+
+def test_a_joint_that_stops_as_it_can_is_not_stuck(fw):
+    """The control: the same motion, but the elbow brakes at 20 rad/s² (what 15 N·m does to
+    it, less) to rest and stays there: TRACKING throughout, the drives stay enabled."""
+    _tracking(fw)
+    speeds = [0.012] * 20 + [0.3] * 30 + [max(0.0, 0.3 - 0.02 * k) for k in range(1, 16)]
+    tels, enables = _move_elbow(fw, speeds + [0.0] * 20)
+    assert {t.state for t in tels} == {"TRACKING"}, [t.state for t in tels]
+    assert not enables
+
+
+def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, baseline):
+    """The matrix's cell in the rig: FAULT (ENCODER_STUCK) within a few cycles; the brakes
+    hold the arm where it was (no limit crossed, it moves less than a mrad after)."""
+    c, run = cell(bench, fw_cmd, baseline, "encoder_stuck")
+    assert c.ok, c
+    assert "ENCODER_STUCK" in c.detail
+    k0 = faults.fault_cycle(bench)
+    state = run.meta["fw_state"]
+    assert int(np.argmax(state[k0:] == 5)) <= 5
+    q = run.signals["q"]
+    assert np.abs(q[k0:] - q[k0]).max() < 0.005
+
+
+def test_delay_jitter_cell_keeps_tracking(bench, fw_cmd, baseline):
+    c, _ = cell(bench, fw_cmd, baseline, "delay_jitter")
+    assert c.ok and c.reaction == "track", c

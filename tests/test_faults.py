@@ -230,6 +230,13 @@ def test_a_stuck_encoder_faults_and_disables_the_drives(fw):
     assert states.index("FAULT") <= 1, states
     assert states[-1] == "FAULT" and tel.reason & R_ENCODER_STUCK
     assert enables == [b"\x00"] * N
+    # latched until RESET; then the joint at rest may be armed again (nothing says it moves)
+    from fw_rig_driver import ARM, RESET, command
+
+    fw.send_link(command(RESET))
+    assert _cycle(fw, q)[2].state == "IDLE"
+    fw.send_link(command(ARM))
+    assert [_cycle(fw, q)[2].state for _ in range(3)] == ["TRACKING"] * 3
 
 
 def test_a_joint_that_stops_as_it_can_is_not_stuck(fw):

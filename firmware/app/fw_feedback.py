@@ -33,11 +33,14 @@ AGE_CAP = const(1 << 20)
 class FeedbackAges:
     def __init__(self, n):
         self.n = n
+        self.all = (1 << n) - 1
         self.age = array("i", [AGE_CAP] * n)
         self.oldest = AGE_CAP
 
     def update(self, seen):
         """`seen`: the bit mask of the drives whose feedback arrived this cycle."""
+        if seen == self.all and self.oldest == 0:
+            return 0              # the usual cycle: every age 0 already
         age = self.age
         oldest = 0
         for j in range(self.n):
@@ -52,13 +55,6 @@ class FeedbackAges:
                 oldest = a
         self.oldest = oldest
         return oldest
-
-
-def _position(b):
-    hi = b[3]
-    if hi & 0x80:
-        hi -= 256
-    return hi * 16777216 + (b[0] | (b[1] << 8) | (b[2] << 16))
 
 
 def _torque(b):
@@ -85,23 +81,33 @@ class StuckEncoder:
 
     def update(self, seen):
         """Once a cycle, after the frames: the first joint whose encoder is stuck, or -1."""
+        dts = self.dt
+        vs = self.v
+        dt_max = prm.ENC_DT_MAX
         for j in range(self.n):
-            dt = self.dt[j]
-            if dt < prm.ENC_DT_MAX[j]:
-                self.dt[j] = dt + 1
-            v = self.v[j]
+            dt = dts[j]
+            if dt < dt_max[j]:
+                dts[j] = dt + 1
+            v = vs[j]
             if v > 0:
                 self._coast(j, v)
             if seen & (1 << j):
-                raw = _position(self.fb_of[j])
-                if not self.have[j]:
-                    self.have[j] = 1
-                    self.last[j] = raw
-                    self.dt[j] = 0
-                elif raw != self.last[j]:
-                    self._moved(j, raw)
+                b = self.fb_of[j]
+                hi = b[3]
+                if hi & 0x80:
+                    hi -= 256
+                raw = hi * 16777216 + (b[0] | (b[1] << 8) | (b[2] << 16))
+                if raw != self.last[j]:
+                    if self.have[j]:
+                        self._moved(j, raw)
+                    else:
+                        self.have[j] = 1
+                        self.last[j] = raw
+                        dts[j] = 0
                 elif self.x[j] >= 2 * self.quantum[j] * self.f:
                     self.joint = j
+                    vs[j] = 0     # reported once (the FAULT latches): a RESET starts afresh
+                    self.x[j] = 0
                     return j
         return -1
 

@@ -77,13 +77,17 @@ class StuckEncoder:
         self.x = array("i", [0] * n)        # distance it must have gone since, quanta × f
         # the quantum: the smallest step seen; none yet: beyond any distance integrated
         self.quantum = array("i", [prm.ENC_VMAX[j] * prm.ENC_DT_MAX[j] for j in range(n)])
+        self.thr = array("i", [2 * q * self.f for q in self.quantum])   # two quanta × f
         self.joint = -1           # the joint found stuck (-1: none)
 
     def update(self, seen):
         """Once a cycle, after the frames: the first joint whose encoder is stuck, or -1."""
         dts = self.dt
         vs = self.v
+        last = self.last
+        fb_of = self.fb_of
         dt_max = prm.ENC_DT_MAX
+        bit = 1
         for j in range(self.n):
             dt = dts[j]
             if dt < dt_max[j]:
@@ -91,24 +95,25 @@ class StuckEncoder:
             v = vs[j]
             if v > 0:
                 self._coast(j, v)
-            if seen & (1 << j):
-                b = self.fb_of[j]
+            if seen & bit:
+                b = fb_of[j]
                 hi = b[3]
                 if hi & 0x80:
                     hi -= 256
                 raw = hi * 16777216 + (b[0] | (b[1] << 8) | (b[2] << 16))
-                if raw != self.last[j]:
+                if raw != last[j]:
                     if self.have[j]:
                         self._moved(j, raw)
                     else:
                         self.have[j] = 1
-                        self.last[j] = raw
+                        last[j] = raw
                         dts[j] = 0
-                elif self.x[j] >= 2 * self.quantum[j] * self.f:
+                elif self.x[j] >= self.thr[j]:
                     self.joint = j
                     vs[j] = 0     # reported once (the FAULT latches): a RESET starts afresh
                     self.x[j] = 0
                     return j
+            bit <<= 1
         return -1
 
     def _coast(self, j, v):
@@ -131,6 +136,7 @@ class StuckEncoder:
         dt = self.dt[j]
         if step < self.quantum[j]:
             self.quantum[j] = step
+            self.thr[j] = 2 * step * self.f
         self.dt[j] = 0
         self.x[j] = 0
         self.tau_ref[j] = _torque(self.cmd_of[j])

@@ -265,3 +265,39 @@ def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, basel
 def test_delay_jitter_cell_keeps_tracking(bench, fw_cmd, baseline):
     c, _ = cell(bench, fw_cmd, baseline, "delay_jitter")
     assert c.ok and c.reaction == "track", c
+
+
+@pytest.mark.parametrize("rate", [100.0, 250.0, 1000.0, 4000.0])
+def test_stuck_encoder_constants_fit_the_firmware_integers(default_arm, rate):
+    """Every product the firmware's test forms stays a 32-bit small int (no allocation on the
+    Teensy), and rounding only makes the test more careful: the deceleration allowed is at
+    least the physical bound, never less."""
+    from tvude.codegen import stuck_encoder as se
+
+    c = se.constants(default_arm, rate, 1e-6, 1e-3)
+    f = 1 << c["ENC_SHIFT"]
+    kb, a, vmax, dt_max = (np.asarray(c[k], float) for k in ("ENC_KB", "ENC_A", "ENC_VMAX",
+                                                              "ENC_DT_MAX"))
+    assert c["ENC_SHIFT"] >= 4 and (kb >= 1).all() and (a >= 1).all()
+    for biggest in (vmax * f + a * dt_max, kb * 65536, 4 * vmax * dt_max * f):
+        assert biggest.max() < 1 << 29
+    inv_m = se.max_inverse_inertia(default_arm)
+    T = 1.0 / rate
+    assert (kb / f >= 1e-3 * inv_m * T * T / 1e-6 * (1 - 1e-12)).all()
+    assert (a / f >= se.budget_torque(default_arm) * inv_m * T * T / 1e-6 * (1 - 1e-12)).all()
+    # past dt_max cycles the speed bound (step over dt, at most vmax) is below zero
+    assert (vmax * f - a * dt_max // 2 <= 0).all()
+
+
+def test_max_inverse_inertia_is_at_least_one_over_the_diagonal(default_arm):
+    """(M⁻¹)_jj ≥ 1/M_jj for any positive definite M: the lightest the joint is, with the
+    others free, is lighter than with them locked."""
+    from tvude.codegen.stuck_encoder import max_inverse_inertia
+
+    inv_m = max_inverse_inertia(default_arm)
+    m0 = np.diag(np.asarray(default_arm.M(np.zeros(default_arm.n)), float))
+    assert (inv_m >= 1.0 / m0).all()
+    # the matrix's stuck elbow moved at 0.15 rad/s: faster than the test's detectable speed
+    from tvude.codegen.stuck_encoder import speed_detected
+
+    assert speed_detected(default_arm, 1000.0, 1e-6, QUANTUM)[2] < 0.15

@@ -9,15 +9,15 @@ silent for FEEDBACK_CYCLES cycles running holds the arm.
 Stuck encoder (constants from the arm: codegen/stuck_encoder.py, in tvude_params): when joint
 j's position bits change, the step less a quantum (the position is known to a quantum) over
 the cycles it took gives its speed, less what the allowed deceleration can have taken off
-since (the speed bound v). From then on, cycle by
-cycle, the distance it must at least have travelled is integrated at the largest deceleration
-it can have: the braking the firmware commands (its torque bits against those of the cycle of
-the change, the direction of motion counted) times max (M⁻¹)_jj, plus a budget for what the
-firmware does not command (ENC_A). When a fresh frame still has the same bits and that
-distance is two encoder quanta (the quantum: the smallest step seen on the joint), the
-encoder is stuck. A step faster than the joint's velocity limit is a glitch: no speed is
-inferred from it. A joint slower than the detectable speed when its encoder sticks
-(codegen/stuck_encoder.speed_detected) is not caught here.
+since (the speed bound v). From then on, cycle by cycle, the distance it must at least have
+travelled is integrated at the largest deceleration it can have: the braking the firmware
+commands (its torque bits against those of the cycle of the change, the direction of motion
+counted) times max (M⁻¹)_jj, plus a budget for what the firmware does not command (ENC_A).
+When a fresh frame still has the same bits and that distance is two encoder quanta (the
+quantum: the smallest step seen on the joint), the encoder is stuck. A step faster than the
+joint's velocity limit is a glitch: no speed is inferred from it. A joint slower than the
+detectable speed when its encoder sticks (codegen/stuck_encoder.speed_detected) is not
+caught here.
 """
 
 from array import array

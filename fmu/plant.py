@@ -11,13 +11,15 @@ Generated functions (all inputs and outputs flat vectors):
       B: the 10 inertial parameters (m, m·c, I about the joint-frame origin) of each perturbed
       body; Bp: the payload's, at the last joint frame; arm: the armature. Evaluated once,
       when the parameters are fixed.
-  dynamics(q, qd, tau, dir, lock, att, wrench, B, Bp, arm, fric) -> (qdd, hold)
-      M(q) q̈ = τ + J_sᵀ F + f − C q̇ − g, with the joints in `lock` held (q̈_i = 0) and
-      `hold` the friction torque that holding takes. Sliding friction
-      f_i = −dir_i (f_c,i + f_s,i e^{−(q̇_i/v_s,i)²}) − f_v,i q̇_i, dir_i the sense of motion
-      over the step. M and C q̇ + g by CRBA and RNEA on the symbolic bodies; the masked system
-      is solved by an LDLᵀ factorisation written out in full (n ≤ 7: no pivoting needed, it
-      is positive definite).
+  terms(q, qd, att, wrench, B, Bp, arm) -> (M, bias, tau_ext)
+      the rigid-body terms of M(q) q̈ = τ + J_sᵀ F + f − C q̇ − g at one state: M (full,
+      row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies, J_sᵀ F the tip wrench's
+      joint torques; `terms_free(q, qd, att, B, Bp, arm) -> (M, bias)` the same without a
+      wrench (the FMU picks it while the wrench is zero: J_sᵀ·0 is exactly 0). The torque,
+      friction and the stick–slip masking are not in them: the model file
+      (`templates/plant_model.c`) solves the masked system for each torque and set of stuck
+      joints by an LDLᵀ factorisation of the free joints' block (positive definite, no
+      pivoting), so one evaluation serves every solve at that state (docs/plant.md).
   outputs(q, qd, qdd, tau, att, B, Bp, arm) -> (T, U, pose, d)
       kinetic and potential energy of the true arm, the tip pose (position, rotation row by
       row), and the true lumped disturbance of eq. (5) with respect to the *nominal* model,
@@ -65,30 +67,11 @@ def _perturbed(body: Inertia, scale_m, scale_I, shift) -> Inertia:
     return Inertia.from_com(m * scale_m, ca.DM(c) + shift, scale_I * ca.DM(body.about_com()))
 
 
-def _ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
-    """x = A⁻¹ b for a symmetric positive definite A, by LDLᵀ written out."""
-    n = A.shape[0]
-    L = [[None] * n for _ in range(n)]
-    D = [None] * n
-    for j in range(n):
-        D[j] = A[j, j] - sum(L[j][k] * L[j][k] * D[k] for k in range(j)) if j else A[j, j]
-        for i in range(j + 1, n):
-            s = A[i, j] - sum(L[i][k] * L[j][k] * D[k] for k in range(j)) if j else A[i, j]
-            L[i][j] = s / D[j]
-    y = [None] * n
-    for i in range(n):
-        y[i] = b[i] - sum(L[i][k] * y[k] for k in range(i)) if i else b[i]
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = y[i] / D[i] - sum(L[k][i] * x[k] for k in range(i + 1, n)) if i < n - 1 \
-            else y[i] / D[i]
-    return ca.vertcat(*x)
-
-
 @dataclass(frozen=True)
 class PlantFunctions:
     bodies: ca.Function
-    dynamics: ca.Function
+    terms: ca.Function
+    terms_free: ca.Function
     outputs: ca.Function
 
 
@@ -113,39 +96,31 @@ def build_plant(robot: Robot) -> PlantFunctions:
     bodies_fn = ca.Function("bodies", [pert, pay], [ca.vertcat(*B), Bp, arm],
                             ["pert", "payload"], ["B", "Bp", "arm"], opts)
 
-    # -- dynamics --------------------------------------------------------------------------
-    q, qd, tau, dirn, lock = (ca.SX.sym(s, n) for s in ("q", "qd", "tau", "dir", "lock"))
+    # -- the rigid-body terms ------------------------------------------------------------
+    q, qd = ca.SX.sym("q", n), ca.SX.sym("qd", n)
     att = ca.SX.sym("att")
     wrench = ca.SX.sym("wrench", 6)  # force (3), moment (3), base frame, at the tip point
     Bs = ca.SX.sym("B", N_BODY * n)
     Bps = ca.SX.sym("Bp", N_BODY)
     arms = ca.SX.sym("arm", n)
-    fric = ca.SX.sym("fric", 4 * n)  # coulomb, stribeck, stribeck_velocity, viscous
     bodies = [_sym_inertia(Bs[N_BODY * i: N_BODY * (i + 1)]) for i in range(n)]
     pay_body = _sym_inertia(Bps)
     bodies[-1] = bodies[-1] + Inertia(att * pay_body.m, att * pay_body.h, att * pay_body.I)
-    M = crba(chain, q, bodies=bodies, armature=arms)
+    M = ca.reshape(crba(chain, q, bodies=bodies, armature=arms).T, n * n, 1)  # row-major
     bias = rnea(chain, q, qd, ca.SX.zeros(n), bodies=bodies, armature=arms)
     p_tip = fk(chain, q)[:3, 3]
     force, moment = wrench[:3], wrench[3:]
     F_s = ca.vertcat(moment + ca.cross(p_tip, force), force)  # the wrench at the base origin
     tau_ext = ca.mtimes(jacobian_space(chain, q).T, F_s)
-    fc, fs, vs, fv = (fric[k * n:(k + 1) * n] for k in range(4))
-    f = -dirn * (fc + fs * ca.exp(-(qd / vs) ** 2)) - fv * qd
-    free = 1 - lock
-    rhs = tau + tau_ext - bias + free * f
-    Mt = ca.SX(M)
-    for i in range(n):
-        for j in range(n):
-            Mt[i, j] = free[i] * free[j] * M[i, j] + (lock[i] if i == j else 0)
-    qdd = _ldl_solve(Mt, free * rhs)
-    hold = lock * (ca.mtimes(M, qdd) - rhs)
-    dyn_fn = ca.Function("dynamics", [q, qd, tau, dirn, lock, att, wrench, Bs, Bps, arms, fric],
-                         [qdd, hold], ["q", "qd", "tau", "dir", "lock", "att", "wrench", "B",
-                                       "Bp", "arm", "fric"], ["qdd", "hold"], opts)
+    names = ["q", "qd", "att", "wrench", "B", "Bp", "arm"]
+    terms_fn = ca.Function("terms", [q, qd, att, wrench, Bs, Bps, arms], [M, bias, tau_ext],
+                           names, ["M", "bias", "tau_ext"], opts)
+    names.remove("wrench")
+    free_fn = ca.Function("terms_free", [q, qd, att, Bs, Bps, arms], [M, bias], names,
+                          ["M", "bias"], opts)
 
     # -- outputs ---------------------------------------------------------------------------
-    qdd_in = ca.SX.sym("qdd", n)
+    qdd_in, tau = ca.SX.sym("qdd", n), ca.SX.sym("tau", n)
     P, _ = momentum_terms(chain, q, qd, bodies=bodies, armature=arms)
     T = 0.5 * ca.dot(qd, P)
     U = potential_energy(chain, q, bodies=bodies)
@@ -156,7 +131,7 @@ def build_plant(robot: Robot) -> PlantFunctions:
                          [T, U, pose_flat, d],
                          ["q", "qd", "qdd", "tau", "att", "B", "Bp", "arm"],
                          ["T", "U", "pose", "d"], opts)
-    return PlantFunctions(bodies_fn, dyn_fn, out_fn)
+    return PlantFunctions(bodies_fn, terms_fn, free_fn, out_fn)
 
 
 # -- the plant's parameters ------------------------------------------------------------------

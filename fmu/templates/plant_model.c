@@ -4,8 +4,13 @@
  * -dir (f_c + f_s e^{-(v/v_s)^2}) - f_v v, with dir its sense of motion over the step — or
  * stuck: held at zero velocity by whatever friction torque that takes, as long as it stays
  * within the breakaway torque f_c + f_s (Karnopp's stick-slip model, exact: a torque below
- * breakaway moves nothing). The generated dynamics solve the rigid-body equations with the
- * stuck joints locked and return their holding torques.
+ * breakaway moves nothing). The rigid-body equations are solved with the stuck joints locked,
+ * which gives their holding torques too.
+ *
+ * The generated terms (M, C qd + g, the wrench's joint torques) depend on the state only, not
+ * on the torque or the stuck set: one evaluation per state serves every solve there. The
+ * state at a communication point is evaluated once, for the outputs (with the torque of the
+ * step done) and for the next step's breakaway checks and first RK4 stage (with the new one).
  *
  * Each internal step (a parameter; the communication step must be a whole multiple of it):
  *   1. stuck joints whose holding torque exceeds breakaway break loose, the worst first;
@@ -25,12 +30,23 @@
 
 #define N PLANT_N
 
+/* the rigid-body terms at one state, and the friction's state-dependent parts there */
+typedef struct {
+    double M[N * N], bias[N], tau_ext[N];
+    double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
+    double att, wrench[6], fric[4 * N]; /* the inputs they were evaluated with */
+    int wrench_on;
+} Terms;
+
 struct ModelData {
     double r[MODEL_NR];
     int32_t i[MODEL_NI];
     int32_t b[MODEL_NB];
     double B[10 * N], Bp[10], arm[N], fric[4 * N];
     double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
+    Terms here; /* the terms at (q, qd), while `here_valid` */
+    int here_valid;
+    int32_t real_inputs[MODEL_NR], n_real_inputs;
     uint64_t rng;
     double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
     int32_t head, filled;
@@ -94,10 +110,19 @@ static int check_parameters(const ModelData *m, const ModelLog *log) {
     return 0;
 }
 
-static int inputs_finite(const ModelData *m, const ModelLog *log) {
+static void list_real_inputs(ModelData *m) {
     int k;
+    m->n_real_inputs = 0;
     for (k = 0; k < MODEL_NR; ++k) {
-        if (model_real_causality[k] == CAUS_INPUT && !isfinite(m->r[k])) {
+        if (model_real_causality[k] == CAUS_INPUT) m->real_inputs[m->n_real_inputs++] = k;
+    }
+}
+
+static int inputs_finite(const ModelData *m, const ModelLog *log) {
+    int j;
+    for (j = 0; j < m->n_real_inputs; ++j) {
+        const int k = m->real_inputs[j];
+        if (!isfinite(m->r[k])) {
             log->log(log->env, "logError", "input %s = %g is not finite", model_real_names[k],
                      m->r[k]);
             return 0;
@@ -107,11 +132,86 @@ static int inputs_finite(const ModelData *m, const ModelLog *log) {
 }
 
 /* -- dynamics ----------------------------------------------------------------------------- */
-static void dynamics(ModelData *m, const double *q, const double *qd, double *qdd,
-                     double *hold) {
-    double h[N];
-    plant_gen_dynamics(q, qd, m->tau, m->dir, m->lock, &m->att, m->wrench, m->B, m->Bp,
-                       m->arm, m->fric, qdd, hold ? hold : h);
+static void evaluate_terms(const ModelData *m, const double *q, const double *qd, Terms *t) {
+    int k;
+    t->wrench_on = 0;
+    for (k = 0; k < 6; ++k) {
+        t->wrench[k] = m->wrench[k];
+        if (m->wrench[k] != 0) t->wrench_on = 1;
+    }
+    t->att = m->att;
+    memcpy(t->fric, m->fric, sizeof t->fric);
+    if (t->wrench_on) {
+        plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
+                        t->tau_ext);
+    } else { /* J_s^T 0 = 0 exactly: the cheaper function */
+        plant_gen_terms_free(q, qd, &m->att, m->B, m->Bp, m->arm, t->M, t->bias);
+        memset(t->tau_ext, 0, sizeof t->tau_ext);
+    }
+    for (k = 0; k < N; ++k) {
+        const double x = qd[k] / m->fric[2 * N + k];
+        t->slide[k] = m->fric[k] + m->fric[N + k] * exp(-(x * x));
+        t->viscous[k] = m->fric[3 * N + k] * qd[k];
+    }
+}
+
+/* the terms at the current state: those evaluated there, if the inputs they depend on are
+ * still the same */
+static const Terms *terms_here(ModelData *m) {
+    const Terms *t = &m->here;
+    if (!m->here_valid || t->att != m->att || memcmp(t->wrench, m->wrench, sizeof t->wrench) ||
+        memcmp(t->fric, m->fric, sizeof t->fric)) {
+        evaluate_terms(m, m->q, m->qd, &m->here);
+        m->here_valid = 1;
+    }
+    return t;
+}
+
+/* q'' of M q'' = tau + J_s^T F + f - C q' - g with the joints in `lock` held (q''_i = 0), and
+ * `hold` (if not NULL) the torque holding them takes: the free joints' block of M factorised
+ * as L D L^T (symmetric positive definite: no pivoting). f_i = -dir_i slide_i - viscous_i on
+ * the free joints. */
+static void solve(const ModelData *m, const Terms *t, double *qdd, double *hold) {
+    double rhs[N], L[N][N], D[N], y[N];
+    int idx[N], nf = 0, a, b, c;
+    for (a = 0; a < N; ++a) {
+        rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
+        qdd[a] = 0;
+        if (m->lock[a] == 0) {
+            rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
+            idx[nf++] = a;
+        }
+    }
+    for (b = 0; b < nf; ++b) {
+        double d = t->M[idx[b] * N + idx[b]];
+        for (c = 0; c < b; ++c) d -= L[b][c] * L[b][c] * D[c];
+        D[b] = d;
+        for (a = b + 1; a < nf; ++a) {
+            double s = t->M[idx[a] * N + idx[b]];
+            for (c = 0; c < b; ++c) s -= L[a][c] * L[b][c] * D[c];
+            L[a][b] = s / d;
+        }
+    }
+    for (a = 0; a < nf; ++a) {
+        double s = rhs[idx[a]];
+        for (c = 0; c < a; ++c) s -= L[a][c] * y[c];
+        y[a] = s;
+    }
+    for (a = nf - 1; a >= 0; --a) {
+        double s = y[a] / D[a];
+        for (c = a + 1; c < nf; ++c) s -= L[c][a] * qdd[idx[c]];
+        qdd[idx[a]] = s;
+    }
+    if (hold == NULL) return;
+    for (a = 0; a < N; ++a) {
+        double s = -rhs[a];
+        if (m->lock[a] == 0) {
+            hold[a] = 0;
+            continue;
+        }
+        for (c = 0; c < N; ++c) s += t->M[a * N + c] * qdd[c];
+        hold[a] = s;
+    }
 }
 
 static double sgn(double x) { return (double)((x > 0) - (x < 0)); }
@@ -127,7 +227,7 @@ static void break_loose(ModelData *m) {
             if (m->lock[k] != 0) break;
         }
         if (k == N) return;
-        dynamics(m, m->q, m->qd, qdd, hold);
+        solve(m, terms_here(m), qdd, hold);
         for (k = 0; k < N; ++k) {
             const double e = fabs(hold[k]) - (m->fric[k] + m->fric[N + k]);
             if (m->lock[k] != 0 && e > excess) {
@@ -143,27 +243,32 @@ static void break_loose(ModelData *m) {
 
 static void rk4(ModelData *m, double h) {
     double k1[N], k2[N], k3[N], k4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
+    Terms t;
     int k;
-    dynamics(m, m->q, m->qd, k1, NULL);
+    solve(m, terms_here(m), k1, NULL);
     for (k = 0; k < N; ++k) {
         q2[k] = m->q[k] + 0.5 * h * m->qd[k];
         v2[k] = m->qd[k] + 0.5 * h * k1[k];
     }
-    dynamics(m, q2, v2, k2, NULL);
+    evaluate_terms(m, q2, v2, &t);
+    solve(m, &t, k2, NULL);
     for (k = 0; k < N; ++k) {
         q3[k] = m->q[k] + 0.5 * h * v2[k];
         v3[k] = m->qd[k] + 0.5 * h * k2[k];
     }
-    dynamics(m, q3, v3, k3, NULL);
+    evaluate_terms(m, q3, v3, &t);
+    solve(m, &t, k3, NULL);
     for (k = 0; k < N; ++k) {
         q4[k] = m->q[k] + h * v3[k];
         v4[k] = m->qd[k] + h * k3[k];
     }
-    dynamics(m, q4, v4, k4, NULL);
+    evaluate_terms(m, q4, v4, &t);
+    solve(m, &t, k4, NULL);
     for (k = 0; k < N; ++k) {
         m->q[k] += h / 6.0 * (m->qd[k] + 2.0 * v2[k] + 2.0 * v3[k] + v4[k]);
         m->qd[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
     }
+    m->here_valid = 0; /* a new state */
 }
 
 static void internal_step(ModelData *m, int friction) {
@@ -219,7 +324,7 @@ static void sense(ModelData *m, double dt, int first) {
 static void outputs(ModelData *m) {
     double T, U, pose[12], d[N];
     int k;
-    dynamics(m, m->q, m->qd, m->qdd, NULL);
+    solve(m, terms_here(m), m->qdd, NULL);
     plant_gen_outputs(m->q, m->qd, m->qdd, m->tau, &m->att, m->B, m->Bp, m->arm, &T, &U, pose,
                       d);
     for (k = 0; k < N; ++k) {
@@ -264,6 +369,8 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     int k;
     (void)start_time;
     if (check_parameters(m, log) != 0) return -1;
+    list_real_inputs(m);
+    m->here_valid = 0;
     for (k = 0; k < N; ++k) {
         pert[k] = m->r[R_MASS_SCALE + k];
         pert[N + k] = m->r[R_INERTIA_SCALE + k];
@@ -327,6 +434,7 @@ int model_do_step(ModelData *m, double time, double h, const ModelLog *log) {
             memcpy(m->qd, qd0, sizeof qd0);
             memcpy(m->lock, lock0, sizeof lock0);
             memcpy(m->dir, dir0, sizeof dir0);
+            m->here_valid = 0;
             log->log(log->env, "logError", "the state became non-finite at t = %g s "
                      "(internal step too long for these parameters?); state kept", time);
             return -1;

@@ -47,6 +47,7 @@ from .trajectory import (
 )
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qdd_des, status
+_HOLD_CHUNK = 64  # steps between the fixed-point checks of a hold (`_run_cartesian`)
 
 
 # the tuning a planner takes: every IK parameter but the period and the mode it sets itself
@@ -236,7 +237,7 @@ class CartesianIK:
             if isinstance(samples, CartesianSamples):
                 if i == 0 or traj.segments[i - 1].kind != "cartesian":
                     self._check_start(samples.T[0], i)
-                got = self.ctx.run(samples.T, samples.V, samples.A)
+                got = self._run_cartesian(samples)
                 for k, v in got.items():
                     out[k][rows] = v
             else:
@@ -256,6 +257,33 @@ class CartesianIK:
         plan.final_error = self._final_error(plan.q_des[-1], end, traj.segments[-1].kind)
         plan.messages = describe(self, plan, q0)
         return plan
+
+    def _run_cartesian(self, s: CartesianSamples) -> dict:
+        """ctx.run over the samples. Over their tail of identical references (a hold), the
+        stepping stops at the first step that leaves the IK's state (`IKContext.state`) as it
+        was: each later step would repeat that one exactly, so its results are copied."""
+        ctx, K = self.ctx, len(s.T)
+        same = ((s.T == s.T[-1]).all(axis=(1, 2)) & (s.V == s.V[-1]).all(axis=1)
+                & (s.A == s.A[-1]).all(axis=1))
+        changed = np.flatnonzero(~same)
+        tail = int(changed[-1]) + 1 if changed.size else 0
+        out = ctx.outputs(K)
+        ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, 0)
+        k = tail
+        while k < K:
+            chunk = min(_HOLD_CHUNK, K - k)
+            if chunk > 1:
+                ctx.run(s.T[k:k + chunk - 1], s.V[k:k + chunk - 1], s.A[k:k + chunk - 1], out, k)
+                k += chunk - 1
+            before, steps = ctx.state(), ctx.ctx.steps
+            ctx.run(s.T[k:k + 1], s.V[k:k + 1], s.A[k:k + 1], out, k)
+            k += 1
+            if steps > 0 and ctx.state() == before and k < K:  # a fixed point
+                for v in out.values():
+                    v[k:] = v[k - 1]
+                ctx.ctx.steps += K - k
+                break
+        return out
 
     def _check_start(self, T: np.ndarray, i: int) -> None:
         here = np.asarray(self.robot.fk(self.ctx.q), dtype=float)

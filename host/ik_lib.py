@@ -115,15 +115,29 @@ class IKContext:
     def step(self) -> int:
         return int(self._step(*self._args))
 
-    def run(self, pose: np.ndarray, twist: np.ndarray, accel: np.ndarray) -> dict:
-        """Steps over arrays of references (N x 4 x 4, N x 6, N x 6), all in C."""
+    def run(self, pose: np.ndarray, twist: np.ndarray, accel: np.ndarray,
+            out: dict | None = None, start: int = 0) -> dict:
+        """Steps over arrays of references (N x 4 x 4, N x 6, N x 6), all in C; the results
+        into `out`'s rows start .. start+N-1 (arrays of `outputs(rows)`, or new ones)."""
         k = pose.shape[0]
         pose, twist, accel = (np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel))
-        n = self.lib.n
-        out = {"q_des": np.empty((k, n)), "qd_des": np.empty((k, n)),
-               "qdd_des": np.empty((k, n)), "err": np.empty((k, 6)), "sigma": np.empty(k),
-               "status": np.empty(k, dtype=np.uint32)}
+        out = self.outputs(k) if out is None else out
+        if start < 0 or start + k > len(out["status"]):
+            raise ValueError(f"IK run: rows {start}..{start + k} outside the output arrays")
         self.lib.dll.tvude_ik_run(self._p, k, _ptr(pose), _ptr(twist), _ptr(accel),
-                                  *[_ptr(out[f]) for f in ("q_des", "qd_des", "qdd_des", "err",
-                                                           "sigma", "status")])
+                                  *[ctypes.c_void_p(out[f].ctypes.data + start * out[f][0].nbytes)
+                                    for f in ("q_des", "qd_des", "qdd_des", "err", "sigma",
+                                              "status")])
         return out
+
+    def outputs(self, k: int) -> dict:
+        """Output arrays of `run` for k steps."""
+        n = self.lib.n
+        return {"q_des": np.empty((k, n)), "qd_des": np.empty((k, n)),
+                "qdd_des": np.empty((k, n)), "err": np.empty((k, 6)), "sigma": np.empty(k),
+                "status": np.empty(k, dtype=np.uint32)}
+
+    def state(self) -> tuple[bytes, bytes, bytes]:
+        """What the next step depends on besides the references and the settings: q, the
+        last q̇_des (the acceleration limit, the warm start) and the active set."""
+        return self.q.tobytes(), self.qd_des.tobytes(), self.act.tobytes()

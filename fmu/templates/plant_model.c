@@ -36,6 +36,9 @@ typedef struct {
     double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
     double att, wrench[6], fric[4 * N]; /* the inputs they were evaluated with */
     int wrench_on;
+    /* the LDL^T factors of the free joints' block of M, for the stuck set `lock` */
+    double L[N][N], D[N], lock[N];
+    int idx[N], nf, factored;
 } Terms;
 
 struct ModelData {
@@ -48,6 +51,8 @@ struct ModelData {
     int here_valid;
     int32_t real_inputs[MODEL_NR], n_real_inputs;
     uint64_t rng;
+    double spare; /* Box-Muller's second variate, while `has_spare` */
+    int has_spare;
     double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
     int32_t head, filled;
     double q_raw_prev[N], v_filt[N];
@@ -76,9 +81,19 @@ static double uniform01(uint64_t *s) {
     return ((double)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
 }
 
-static double gauss(uint64_t *s) {
-    const double u1 = uniform01(s), u2 = uniform01(s);
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+/* both variates of a Box-Muller pair, one per call */
+static double gauss(ModelData *m) {
+    double u1, u2, r;
+    if (m->has_spare) {
+        m->has_spare = 0;
+        return m->spare;
+    }
+    u1 = uniform01(&m->rng);
+    u2 = uniform01(&m->rng);
+    r = sqrt(-2.0 * log(u1));
+    m->spare = r * sin(6.283185307179586 * u2);
+    m->has_spare = 1;
+    return r * cos(6.283185307179586 * u2);
 }
 
 /* -- checks ------------------------------------------------------------------------------- */
@@ -140,6 +155,7 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
         if (m->wrench[k] != 0) t->wrench_on = 1;
     }
     t->att = m->att;
+    t->factored = 0;
     memcpy(t->fric, m->fric, sizeof t->fric);
     if (t->wrench_on) {
         plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
@@ -157,8 +173,8 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
 
 /* the terms at the current state: those evaluated there, if the inputs they depend on are
  * still the same */
-static const Terms *terms_here(ModelData *m) {
-    const Terms *t = &m->here;
+static Terms *terms_here(ModelData *m) {
+    Terms *t = &m->here;
     if (!m->here_valid || t->att != m->att || memcmp(t->wrench, m->wrench, sizeof t->wrench) ||
         memcmp(t->fric, m->fric, sizeof t->fric)) {
         evaluate_terms(m, m->q, m->qd, &m->here);
@@ -167,40 +183,50 @@ static const Terms *terms_here(ModelData *m) {
     return t;
 }
 
+/* the free joints' block of M factorised as L D L^T (symmetric positive definite: no
+ * pivoting), once per state and set of stuck joints */
+static void factorise(const ModelData *m, Terms *t) {
+    int a, b, c;
+    if (t->factored && memcmp(t->lock, m->lock, sizeof t->lock) == 0) return;
+    memcpy(t->lock, m->lock, sizeof t->lock);
+    t->nf = 0;
+    for (a = 0; a < N; ++a) {
+        if (m->lock[a] == 0) t->idx[t->nf++] = a;
+    }
+    for (b = 0; b < t->nf; ++b) {
+        double d = t->M[t->idx[b] * N + t->idx[b]];
+        for (c = 0; c < b; ++c) d -= t->L[b][c] * t->L[b][c] * t->D[c];
+        t->D[b] = d;
+        for (a = b + 1; a < t->nf; ++a) {
+            double s = t->M[t->idx[a] * N + t->idx[b]];
+            for (c = 0; c < b; ++c) s -= t->L[a][c] * t->L[b][c] * t->D[c];
+            t->L[a][b] = s / d;
+        }
+    }
+    t->factored = 1;
+}
+
 /* q'' of M q'' = tau + J_s^T F + f - C q' - g with the joints in `lock` held (q''_i = 0), and
- * `hold` (if not NULL) the torque holding them takes: the free joints' block of M factorised
- * as L D L^T (symmetric positive definite: no pivoting). f_i = -dir_i slide_i - viscous_i on
- * the free joints. */
-static void solve(const ModelData *m, const Terms *t, double *qdd, double *hold) {
-    double rhs[N], L[N][N], D[N], y[N];
-    int idx[N], nf = 0, a, b, c;
+ * `hold` (if not NULL) the torque holding them takes. f_i = -dir_i slide_i - viscous_i on the
+ * free joints. */
+static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
+    double rhs[N], y[N];
+    int a, c;
+    factorise(m, t);
     for (a = 0; a < N; ++a) {
         rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
+        if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
         qdd[a] = 0;
-        if (m->lock[a] == 0) {
-            rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
-            idx[nf++] = a;
-        }
     }
-    for (b = 0; b < nf; ++b) {
-        double d = t->M[idx[b] * N + idx[b]];
-        for (c = 0; c < b; ++c) d -= L[b][c] * L[b][c] * D[c];
-        D[b] = d;
-        for (a = b + 1; a < nf; ++a) {
-            double s = t->M[idx[a] * N + idx[b]];
-            for (c = 0; c < b; ++c) s -= L[a][c] * L[b][c] * D[c];
-            L[a][b] = s / d;
-        }
-    }
-    for (a = 0; a < nf; ++a) {
-        double s = rhs[idx[a]];
-        for (c = 0; c < a; ++c) s -= L[a][c] * y[c];
+    for (a = 0; a < t->nf; ++a) {
+        double s = rhs[t->idx[a]];
+        for (c = 0; c < a; ++c) s -= t->L[a][c] * y[c];
         y[a] = s;
     }
-    for (a = nf - 1; a >= 0; --a) {
-        double s = y[a] / D[a];
-        for (c = a + 1; c < nf; ++c) s -= L[c][a] * qdd[idx[c]];
-        qdd[idx[a]] = s;
+    for (a = t->nf - 1; a >= 0; --a) {
+        double s = y[a] / t->D[a];
+        for (c = a + 1; c < t->nf; ++c) s -= t->L[c][a] * qdd[t->idx[c]];
+        qdd[t->idx[a]] = s;
     }
     if (hold == NULL) return;
     for (a = 0; a < N; ++a) {
@@ -302,11 +328,11 @@ static void sense(ModelData *m, double dt, int first) {
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
-        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng),
+        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(m),
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
         const double tf = m->r[R_VELOCITY_FILTER];
-        v += m->r[R_NOISE_QD + k] * gauss(&m->rng);
+        v += m->r[R_NOISE_QD + k] * gauss(m);
         m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + dt / (tf + dt) * (v - m->v_filt[k]);
         m->q_raw_prev[k] = qm;
         m->q_hist[m->head][k] = qm;
@@ -394,6 +420,7 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     }
     m->h = m->r[R_INTERNAL_STEP];
     m->rng = (uint64_t)m->i[I_SEED] * 0x2545F4914F6CDD1Dull + 1u;
+    m->has_spare = 0;
     if (!inputs_finite(m, log)) return -1;
     read_inputs(m);
     if (m->b[B_FRICTION]) break_loose(m);

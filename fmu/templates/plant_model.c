@@ -267,46 +267,50 @@ static void break_loose(ModelData *m) {
     }
 }
 
+static int same_state(const double *q, const double *qd, const double *q2, const double *qd2) {
+    return memcmp(q, q2, N * sizeof *q) == 0 && memcmp(qd, qd2, N * sizeof *qd) == 0;
+}
+
+/* one RK4 stage's q'' at (q, qd): the terms of the state before it if it is the same (all
+ * joints stuck: every stage is at the step's start), else evaluated into `t` */
+static void stage(ModelData *m, const double *q, const double *qd, Terms **prev, Terms *t,
+                  const double *q_prev, const double *qd_prev, double *qdd) {
+    if (!same_state(q, qd, q_prev, qd_prev)) {
+        evaluate_terms(m, q, qd, t);
+        *prev = t;
+    }
+    solve(m, *prev, qdd, NULL);
+}
+
 static void rk4(ModelData *m, double h) {
     double k1[N], k2[N], k3[N], k4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
-    Terms t;
+    Terms t2, t3, t4, *t = terms_here(m);
     int k;
-    solve(m, terms_here(m), k1, NULL);
+    solve(m, t, k1, NULL);
     for (k = 0; k < N; ++k) {
         q2[k] = m->q[k] + 0.5 * h * m->qd[k];
         v2[k] = m->qd[k] + 0.5 * h * k1[k];
     }
-    evaluate_terms(m, q2, v2, &t);
-    solve(m, &t, k2, NULL);
+    stage(m, q2, v2, &t, &t2, m->q, m->qd, k2);
     for (k = 0; k < N; ++k) {
         q3[k] = m->q[k] + 0.5 * h * v2[k];
         v3[k] = m->qd[k] + 0.5 * h * k2[k];
     }
-    evaluate_terms(m, q3, v3, &t);
-    solve(m, &t, k3, NULL);
+    stage(m, q3, v3, &t, &t3, q2, v2, k3);
     for (k = 0; k < N; ++k) {
         q4[k] = m->q[k] + h * v3[k];
         v4[k] = m->qd[k] + h * k3[k];
     }
-    evaluate_terms(m, q4, v4, &t);
-    solve(m, &t, k4, NULL);
+    stage(m, q4, v4, &t, &t4, q3, v3, k4);
     for (k = 0; k < N; ++k) {
         m->q[k] += h / 6.0 * (m->qd[k] + 2.0 * v2[k] + 2.0 * v3[k] + v4[k]);
         m->qd[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
     }
-    m->here_valid = 0; /* a new state */
 }
 
-static void internal_step(ModelData *m, int friction) {
+/* step 3: a sliding joint whose velocity crossed zero stops there and is stuck */
+static void stick(ModelData *m) {
     int k;
-    if (friction) {
-        break_loose(m);
-        for (k = 0; k < N; ++k) {
-            if (m->lock[k] == 0 && m->qd[k] != 0) m->dir[k] = sgn(m->qd[k]);
-        }
-    }
-    rk4(m, m->h);
-    if (!friction) return;
     for (k = 0; k < N; ++k) {
         if (m->lock[k] != 0) {
             m->qd[k] = 0; /* held exactly */
@@ -316,6 +320,22 @@ static void internal_step(ModelData *m, int friction) {
             m->dir[k] = 0;
         }
     }
+}
+
+static void internal_step(ModelData *m, int friction) {
+    double q0[N], qd0[N];
+    int k;
+    memcpy(q0, m->q, sizeof q0);
+    memcpy(qd0, m->qd, sizeof qd0);
+    if (friction) {
+        break_loose(m);
+        for (k = 0; k < N; ++k) {
+            if (m->lock[k] == 0 && m->qd[k] != 0) m->dir[k] = sgn(m->qd[k]);
+        }
+    }
+    rk4(m, m->h);
+    if (friction) stick(m);
+    if (!same_state(q0, qd0, m->q, m->qd)) m->here_valid = 0; /* a new state */
 }
 
 /* -- sensors and outputs ------------------------------------------------------------------ */

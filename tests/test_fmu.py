@@ -174,6 +174,39 @@ def test_matches_independent_integration(default_arm, values, plant_fmu):
     assert 10 < errors[0] / errors[1] < 24  # fourth order: 16 (third: 8, fifth: 32)
 
 
+def test_wrench_set_mid_run_matches_independent_integration(default_arm, values, plant_fmu):
+    """A tip wrench switched on after 0.1 s (the FMU's terms of the state before are reused
+    only while the inputs they depend on stay the same): against DOP853 on ABA with
+    τ + J_sᵀ F_s. A stale first stage would be off by ~h/6 · M⁻¹ J_sᵀ F_s ≈ 1e-4."""
+    truth = true_robot(default_arm, values, payload=True)
+    tau = np.array([0.5, -3.0, 1.0, 0.2, -0.3, 0.1])
+    force, moment = np.array([4.0, -2.0, 6.0]), np.array([0.3, 0.5, -0.8])
+    qd0 = np.array([0.2, 0.0, -0.3, 0.5, 0.0, 0.1])
+    fd, fk, jac = truth.forward_dynamics, truth.fk, truth.jacobian
+
+    def rhs(_t, x, on):
+        q = x[:6]
+        ext = np.zeros(6)
+        if on:
+            p_tip = arr(np.asarray(fk(q))[:3, 3])
+            ext = np.asarray(jac(q)).T @ np.concatenate([moment + np.cross(p_tip, force), force])
+        return np.concatenate([x[6:], arr(fd(q, x[6:], tau + ext))])
+
+    x = np.concatenate([POSE, qd0])
+    for span, on in (((0, 0.1), False), ((0.1, 0.3), True)):
+        x = solve_ivp(rhs, span, x, args=(on,), method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+    with PlantFMU(plant_fmu, dict(QUIET, q0=POSE, qd0=qd0)) as p:
+        p.set_torque(tau)
+        for k in range(300):
+            if k == 100:
+                for axis, v in zip(("fx", "fy", "fz", "mx", "my", "mz"),
+                                   np.concatenate([force, moment]), strict=True):
+                    p.set_input(f"wrench_{axis}", float(v))
+            p.step()
+        got = np.concatenate([p.get("q"), p.get("qd")])
+    assert np.abs(got - x).max() < 1e-9
+
+
 def test_stiction_holds_below_breakaway(values, plant_fmu):
     """Joint 1 (vertical axis, no gravity on it): below breakaway nothing moves, at all."""
     breakaway = values["coulomb"][0] + values["stribeck"][0]

@@ -290,6 +290,38 @@ def test_step_api_gives_the_same_setpoints_as_run(default_arm, ik):
         assert np.array_equal(qdd, plan.qdd_des[k]) and status == plan.status[k]
 
 
+@pytest.mark.parametrize("cls", [CartesianIK, ClampingIK])
+def test_a_hold_stops_stepping_at_the_fixed_point_with_the_same_bits(default_arm, cls,
+                                                                     monkeypatch):
+    """`run` over a line and a long hold: every setpoint equals that of the C stepping every
+    row, and fewer rows were stepped (the hold reached the IK's fixed point)."""
+    from tvude.host import ik_lib
+
+    planner = cls(default_arm, RATE)
+    line = CartesianLine.from_robot(default_arm, Q0, np.asarray(default_arm.fk(Q0))[:3, 3]
+                                    + [0.05, 0.05, -0.05], duration=0.5)
+    traj = Trajectory([line, Hold(1.5)])
+    stepped = []
+    run = ik_lib.IKContext.run
+
+    def counting(self, pose, *args, **kw):
+        stepped.append(len(pose))
+        return run(self, pose, *args, **kw)
+
+    monkeypatch.setattr(ik_lib.IKContext, "run", counting)
+    plan = planner.run(traj, Q0)
+    monkeypatch.setattr(ik_lib.IKContext, "run", run)
+    assert sum(stepped) < 0.8 * len(plan.t)
+    assert planner.ctx.ctx.steps == len(plan.t)  # the steps copied count as steps
+    t, seg = traj.grid(RATE)
+    planner.reset(Q0)
+    every = [planner.ctx.run(*(lambda s: (s.T, s.V, s.A))(traj.sample_segment(i, t[seg == i])))
+             for i in range(2)]
+    for name in ("q_des", "qd_des", "qdd_des", "err", "sigma", "status"):
+        ref = np.concatenate([e[name] for e in every])
+        assert np.array_equal(ref, getattr(plan, name)), name
+
+
 # -- edges: limits, singularities, the unreachable, outside the limits ---------------------------
 def _edge_cases(default_arm, panda):
     T0 = np.asarray(default_arm.fk(Q0))

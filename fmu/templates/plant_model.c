@@ -51,8 +51,6 @@ struct ModelData {
     int here_valid;
     int32_t real_inputs[MODEL_NR], n_real_inputs;
     uint64_t rng;
-    double spare; /* Box-Muller's second variate, while `has_spare` */
-    int has_spare;
     double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
     int32_t head, filled;
     double q_raw_prev[N], v_filt[N];
@@ -81,19 +79,9 @@ static double uniform01(uint64_t *s) {
     return ((double)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
 }
 
-/* both variates of a Box-Muller pair, one per call */
-static double gauss(ModelData *m) {
-    double u1, u2, r;
-    if (m->has_spare) {
-        m->has_spare = 0;
-        return m->spare;
-    }
-    u1 = uniform01(&m->rng);
-    u2 = uniform01(&m->rng);
-    r = sqrt(-2.0 * log(u1));
-    m->spare = r * sin(6.283185307179586 * u2);
-    m->has_spare = 1;
-    return r * cos(6.283185307179586 * u2);
+static double gauss(uint64_t *s) {
+    const double u1 = uniform01(s), u2 = uniform01(s);
+    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
 }
 
 /* -- checks ------------------------------------------------------------------------------- */
@@ -348,11 +336,11 @@ static void sense(ModelData *m, double dt, int first) {
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
-        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(m),
+        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng),
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
         const double tf = m->r[R_VELOCITY_FILTER];
-        v += m->r[R_NOISE_QD + k] * gauss(m);
+        v += m->r[R_NOISE_QD + k] * gauss(&m->rng);
         m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + dt / (tf + dt) * (v - m->v_filt[k]);
         m->q_raw_prev[k] = qm;
         m->q_hist[m->head][k] = qm;
@@ -440,7 +428,6 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     }
     m->h = m->r[R_INTERNAL_STEP];
     m->rng = (uint64_t)m->i[I_SEED] * 0x2545F4914F6CDD1Dull + 1u;
-    m->has_spare = 0;
     if (!inputs_finite(m, log)) return -1;
     read_inputs(m);
     if (m->b[B_FRICTION]) break_loose(m);

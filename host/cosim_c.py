@@ -118,22 +118,38 @@ def event_table(plant, events, times: np.ndarray) -> dict[str, np.ndarray]:
             "ev_vr": np.array(vrs, dtype=np.uint32), "ev_value": np.array(values, dtype=float)}
 
 
-def time_alone(plant, ctl, setpoint: np.ndarray, period: float, steps: int) -> dict:
+def time_alone(plant, ctl, setpoint: np.ndarray, period: float, steps: int,
+               torques: np.ndarray | None = None) -> dict:
     """(wall s, CPU s) of `steps` plant steps alone and of `steps` controller steps alone,
-    called from C as the loop calls them (tools/bench_cosim.py splits the loop's time so)."""
+    called from C as the loop calls them (tools/bench_cosim.py splits the loop's time so).
+    `torques` (steps x n): set on the plant before each of its steps, as in the loop (a run's
+    torque log replayed on a plant started as that run's was: the same trajectory, so the
+    same cost); without, the plant steps under the torque input as it stands."""
     import time
 
     q = np.ascontiguousarray(setpoint, dtype=float)
     zero, tau = np.zeros_like(q), np.zeros_like(q)
-    spec = CosimSpec(comp=plant.raw_comp, do_step=fmi_address(plant.fmu.dll, "fmi2DoStep"),
-                     period=period, step=ctypes.cast(ctl.lib.dll.tvude_step, _P).value,
-                     ctx=ctl.ctx, n=q.size, sp_q=q.ctypes.data, sp_qd=zero.ctypes.data,
-                     sp_qdd=zero.ctypes.data, tau_log=tau.ctypes.data)
+    common = dict(comp=plant.raw_comp, do_step=fmi_address(plant.fmu.dll, "fmi2DoStep"),
+                  period=period, step=ctypes.cast(ctl.lib.dll.tvude_step, _P).value,
+                  ctx=ctl.ctx, n=q.size, sp_q=q.ctypes.data, sp_qd=zero.ctypes.data,
+                  sp_qdd=zero.ctypes.data)
+    specs = [CosimSpec(**common, tau_log=tau.ctypes.data), CosimSpec(**common,
+                                                                   tau_log=tau.ctypes.data)]
+    if torques is not None:
+        torques = np.ascontiguousarray(torques, dtype=float)
+        if torques.shape != (steps, q.size):
+            raise ModelError(f"time_alone: torques of shape {torques.shape}, "
+                             f"({steps}, {q.size}) needed")
+        vr_tau = np.array([plant.vars[f"tau[{i + 1}]"].valueReference for i in range(q.size)],
+                          dtype=np.uint32)
+        specs[0] = CosimSpec(**common, tau_log=torques.ctypes.data,
+                             set_real=fmi_address(plant.fmu.dll, "fmi2SetReal"),
+                             vr_tau=vr_tau.ctypes.data)
     repeat = CLoop.get().dll.tvude_cosim_repeat
     repeat.argtypes, repeat.restype = [_P, _I, _I], None
     out = {}
     for what, name in enumerate(("plant", "controller")):
         c0, t0 = time.thread_time(), time.perf_counter()
-        repeat(ctypes.byref(spec), what, steps)
+        repeat(ctypes.byref(specs[what]), what, steps)
         out[name] = (time.perf_counter() - t0, time.thread_time() - c0)
     return out

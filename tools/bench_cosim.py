@@ -9,7 +9,8 @@ scenario's line, TvUDE), with a breakdown, against the usual glue.
   peer    the same closed loop glued the usual way: fmpy's FMU2Slave API (setReal, doStep,
           getReal) and the controller step evaluated by casadi.Function (CasADi's own VM)
 
-Breakdown of ours (medians, µs per control step): the plant's fmi2DoStep alone and the
+Breakdown of ours (medians, µs per control step): the plant's fmi2DoStep alone (the run's
+torques replayed on a fresh instance started as the run's: the same trajectory) and the
 controller's tvude_step alone (each called from C as the loop calls it, on the same FMU
 and core: host/cosim_c.py's time_alone), the IK plan, the FMU's instantiation, and the
 harness (the rest: instantiation, FMI reads and writes, events, logging, the loop). Wall
@@ -66,7 +67,7 @@ def main(argv=None) -> int:
         bench = prepare(robot, ["free"], ["tvude"], settings, Path(tmp))
         s = bench.settings
 
-        def one_run(engine: str, prefix: str) -> None:
+        def one_run(engine: str, prefix: str):
             with timed(prefix + "total"):
                 with timed(prefix + "ik"):
                     sp, _ = plan_setpoints(robot, s, "free", bench.ik)
@@ -75,17 +76,19 @@ def main(argv=None) -> int:
                 with plant:
                     plant.set_input("payload_attached", False)
                     with timed(prefix + "loop"):
-                        simulate(bench.lib, plant, "tvude", sp, bench.params.vector,
-                                 engine=engine)
+                        run = simulate(bench.lib, plant, "tvude", sp, bench.params.vector,
+                                       engine=engine)
+            return sp, run
 
         one_run("c", "warm-up ")  # the loop library's first build or load is not a run's cost
         for _ in range(args.reps):
-            one_run("c", "")
+            sp, run = one_run("c", "")
             one_run("python", "python ")
             ctl = bench.lib.controller()
             ctl.set_params(bench.params.vector)
-            with PlantFMU(bench.fmu, {"q0": np.asarray(s.q0)}) as plant:
-                alone = time_alone(plant, ctl, np.asarray(s.q0), 1e-3, STEPS)
+            with PlantFMU(bench.fmu, {"q0": sp.q[0]}) as plant:  # the run's, replayed
+                plant.set_input("payload_attached", False)
+                alone = time_alone(plant, ctl, sp.q[0], 1e-3, STEPS, run.signals["tau"])
             for key, (w, c) in alone.items():
                 wall.setdefault(key, []).append(w)
                 cpu.setdefault(key, []).append(c)

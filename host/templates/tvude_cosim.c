@@ -121,14 +121,17 @@ int32_t tvude_cosim_run(const tvude_cosim *s, int32_t k0, int32_t k1, double *ti
     return fail;
 }
 
-/* For tools/bench_cosim.py, to split the loop's time: `count` plant steps alone (what 0, the
- * torque input as it stands) or controller steps alone (what 1, measured = desired at the
- * first setpoint), called as the loop calls them. */
+/* For tools/bench_cosim.py, to split the loop's time: `count` plant steps alone (what 0;
+ * with `set_real` given, each step first sets row k of tau_log on the torque inputs, as the
+ * loop does: a recorded run replayed; else the torque input as it stands) or controller steps
+ * alone (what 1, measured = desired at the first setpoint, the torque into tau_log). */
 void tvude_cosim_repeat(const tvude_cosim *s, int32_t what, int32_t count) {
     double t = 0;
     int32_t k;
     for (k = 0; k < count; ++k) {
         if (what == 0) {
+            if (s->set_real)
+                (void)s->set_real(s->comp, s->vr_tau, (size_t)s->n, s->tau_log + (size_t)k * s->n);
             (void)s->do_step(s->comp, t, s->period, fmi2True);
             t += s->period;
         } else {

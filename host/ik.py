@@ -16,7 +16,8 @@ twist + feedback on the pose error (log map); q̈_des is the QP solution's time 
 the path (see `tvude.codegen.ik`). `ClampingIK` is the baseline the paper compares against: the
 same damped pseudo-inverse, then the velocity and the position clipped. Both run as one
 generated C function through ctypes (`host/ik_lib.py`): about 1.7 µs a step in C, 3 µs through
-`step` from Python; `run` loops in C. Setpoints: docs/ik.md.
+`step` from Python; `run` loops in C (and over a hold stops at the IK's fixed point, whose
+results it copies: the same bits). Setpoints: docs/ik.md.
 
 Degraded cases never give NaN and never pass a limit; they are reported in `Plan.messages`
 (and the per-step status bits `STATUS`): an unreachable target (best effort, `TRACKING`), a

@@ -9,9 +9,13 @@ memory-only hardware layer (hw_sim: the feedback frames and a setpoint replayed 
 under QEMU with `-icount shift=0`: virtual time advances exactly 1 ns per executed instruction,
 so the board's microsecond clock (SysTick at 25 MHz) reads instructions / 1000. A cycle is the
 difference between a run of 2C and a run of C cycles, divided by C (the run's own set-up
-cancels): CAN unpack, the link drain and setpoint copy, supervision, the step, CAN pack and
-send, statistics, and the telemetry datagram, all of it bytecode through the interpreter plus
-the C module. Measured twice: telemetry every 10th cycle as on the Teensy (the headline
+cancels): CAN unpack, the link drain with the firmware checking a signed setpoint's CRC,
+signature and timestamp and copying it into its FIFO, supervision, the step, CAN pack and
+send, statistics, and the telemetry datagram (three signed messages), all of it bytecode
+through the interpreter plus the C modules. The host's end is not in the count: hw_sim signs
+every frame the run hands over (and R more for the drain's part) when it is constructed, so
+that the cycle only copies one in, as a driver would; the run checks that none ran out and
+none was refused. Measured twice: telemetry every 10th cycle as on the Teensy (the headline
 numbers), and every cycle as in the rig. The core's step alone is timed the
 same way in the same run: `ctl.step(...)` from Python minus an empty loop.
 """
@@ -39,7 +43,9 @@ import hw_sim, fw_app, time
 from array import array
 W = 20
 C = {cycles}
-hw = hw_sim.Hardware({frames!r}, {sp!r}, {{1: {hb!r}, 2: {arm!r}}}, W + 3 * C + 5, {key!r})
+R = {reps}
+hw = hw_sim.Hardware({frames!r}, {sp!r}, {{1: {hb!r}, 2: {arm!r}}}, W + 3 * C + 5, {key!r},
+                     spare=R)
 app = fw_app.App(hw)
 app.run(W)
 t0 = time.ticks_us()
@@ -50,7 +56,6 @@ t2 = time.ticks_us()
 state = app.state
 c = app.control.ctl
 q = app.q; qd = app.qd; tau = app.tau; qdes = app.q_des; z = app.zero
-R = {reps}
 s0 = time.ticks_us()
 for i in range(R):
     c.step(q, qd, qdes, z, z, tau)
@@ -107,7 +112,11 @@ part('codec pack_cmd_from (one joint, the per-frame form)',
 part('telemetry (diagnostics + pack, when sent)', telemetry)
 part('statistics', stats)
 part('link drain (one setpoint)', drain)
+queued = app.queued
 part('supervision and state machine (last: it moves the state on)', supervise)
+lk = app.link
+print('CHECK', hw.setpoints_left(), queued, lk.rejected_unsigned + lk.rejected_signature
+      + lk.rejected_replay + lk.bad)
 print('RESULT', time.ticks_diff(t2, t1) - time.ticks_diff(t1, t0), C,
       time.ticks_diff(s1, s0) - time.ticks_diff(s2, s1), R, state)
 print(app.summary())
@@ -138,6 +147,10 @@ def measure(elf: Path, n: int, cycles: int, reps: int) -> dict:
             parts[name] = round(int(us) * 1000 / int(reps_))
     if state != 3 or "heap_locked=1" not in summary or "allocated=0" not in summary:
         raise RuntimeError(f"the benchmark did not track with the heap locked: {out}")
+    left, queued, refused = map(int, re.search(r"CHECK (-?\d+) (\d+) (\d+)", out).groups())
+    if left <= 0 or queued != 1 or refused:
+        raise RuntimeError(f"the host's pre-signed setpoints ran out ({left} left), the drain "
+                           f"queued {queued} (not 1) or {refused} link frames were refused: {out}")
     loop = loop_us * 1000 / c        # 1 µs of virtual time = 1000 instructions
     step = step_us * 1000 / r
     per_period = CLOCK_HZ * IPC * PERIOD_S
@@ -151,8 +164,11 @@ def measure(elf: Path, n: int, cycles: int, reps: int) -> dict:
         "clock_hz": CLOCK_HZ,
         "core_step_instructions": round(step),
         "core_step_share_of_cycle": round(step / loop, 3),
-        "cycle_covers": "CAN unpack (hw_sim frames), link drain + setpoint copy, supervision, "
-                        "step (C module), CAN pack + send, statistics, telemetry",
+        "cycle_covers": "CAN unpack (hw_sim frames), link drain (a signed setpoint: CRC, "
+                        "SHA-256 signature and replay checked, copied into the FIFO), "
+                        "supervision, step (C module), CAN pack + send, statistics, "
+                        "telemetry (three signed messages)",
+        "host_end": "hw_sim signs the host's frames at construction, outside the count",
         "counted_with": "qemu-system-arm -machine mps2-an500 -icount shift=0 (1 ns per "
                         "instruction; ticks_us from SysTick)",
         "cycles_measured": c,

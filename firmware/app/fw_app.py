@@ -25,7 +25,7 @@ from time import ticks_diff, ticks_us
 import micropython
 import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
-from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control, all_finite
+from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control
 from fw_drives import Drives
 from fw_link import (
     BAD,
@@ -72,6 +72,7 @@ from tvude_mav import (
     ARM_SETPOINT_Q_DES,
     ARM_SETPOINT_QD_DES,
     ARM_SETPOINT_QDD_DES,
+    ARM_SETPOINT_SEQ,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_MODE_FLAG_SAFETY_ARMED,
     MAV_RESULT_ACCEPTED,
@@ -96,6 +97,11 @@ FIFO = const(32)             # setpoints buffered (one consumed a cycle)
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
 C_D = const(100)             # ord("d")
 C_F = const(102)             # ord("f")
+C_I = const(73)              # ord("I")
+# a setpoint's q_des, qd_des, qdd_des: three arrays of the same length, back to back
+SP_STRIDE = ARM_SETPOINT_QD_DES - ARM_SETPOINT_Q_DES
+if ARM_SETPOINT_QDD_DES - ARM_SETPOINT_QD_DES != SP_STRIDE:
+    raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des not evenly spaced")
 # STATUSTEXTs (severity WARNING) of a refused PARAM_SET; constants: nothing is formatted
 T_UNKNOWN = b"PARAM_SET refused: unknown id"
 T_RANGE = b"PARAM_SET refused: out of range"
@@ -143,6 +149,7 @@ class App:
         self.slots = tuple(rv[i * 3 * n:(i + 1) * 3 * n] for i in range(FIFO))
         self.slot_q = tuple(rv[i * 3 * n:i * 3 * n + n] for i in range(FIFO))
         self.slot_seq = [0] * FIFO
+        self.slot_len = 3 * n
         self.head = 0
         self.queued = 0
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
@@ -184,7 +191,7 @@ class App:
             if kind == NONE:
                 return
             if kind == SETPOINT:
-                self._push_setpoint()
+                self._push_setpoint(link)
             elif kind == HEARTBEAT:
                 if self.host_age >= HOST_LOST_CYCLES:
                     self._heartbeat()    # a host (back) on the link: it need not wait 1 s
@@ -205,22 +212,20 @@ class App:
             elif kind == BAD:
                 self.events |= EV_BAD_LINK
 
-    def _push_setpoint(self):
-        n = self.n
+    def _push_setpoint(self, link):
+        """The setpoint in link.pay into the FIFO: q, qd, qdd converted in one call, which
+        counts what is not finite (a FAULT)."""
         if self.queued >= FIFO:
-            self.link.bad += 1           # the host is too far ahead: this one is dropped
+            link.bad += 1                # the host is too far ahead: this one is dropped
             self.events |= EV_BAD_LINK
             return
         i = (self.head + self.queued) % FIFO
-        at = i * 3 * n
-        pay = self.link.pay
-        tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, at, n, C_D)
-        tvmav.getf(pay, ARM_SETPOINT_QD_DES, self.ring, at + n, n, C_D)
-        tvmav.getf(pay, ARM_SETPOINT_QDD_DES, self.ring, at + 2 * n, n, C_D)
-        if not all_finite(self.slots[i]):
+        pay = link.pay
+        if tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, i * self.slot_len, self.n, C_D,
+                      SP_STRIDE, 3):
             self._fault(R_NONFINITE)
             return
-        self.slot_seq[i] = self.link.setpoint_seq()
+        self.slot_seq[i] = tvmav.get(pay, ARM_SETPOINT_SEQ, C_I)   # kept to 30 bits (SEQ_MASK)
         self.queued += 1
 
     def _take_setpoint(self):

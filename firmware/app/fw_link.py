@@ -1,71 +1,43 @@
 """The host link over MAVLink 2 (codegen/dialect/tvude_arm.xml; docs/link.md).
 
 Frames in: `next()` takes one frame at a time from the datagram it last read and says what it
-was (SETPOINT, COMMAND, PARAM_SET, PARAM_READ, PARAM_LIST, HEARTBEAT, BAD, NONE); its payload
-is then in self.pay, zero-extended to the message's whole length (MAVLink 2 trims trailing
-zeros). ARM_SETPOINT, COMMAND_LONG and PARAM_SET must be signed: unsigned, wrongly signed and
-replayed ones are refused and counted here. Frames out are queued in self.tx, signed with the
-same key, and leave in one datagram per cycle (`flush`).
+was (SETPOINT, COMMAND, PARAM_SET, PARAM_READ, PARAM_LIST, HEARTBEAT, BAD, OTHER, NONE); its
+payload is then in self.pay, zero-extended to the message's whole length (MAVLink 2 trims
+trailing zeros). ARM_SETPOINT, COMMAND_LONG and PARAM_SET must be signed: unsigned, wrongly
+signed and replayed ones are refused and counted here. Frames out are queued in self.tx, signed
+with the same key, and leave in one datagram per cycle (`flush`).
 
 The layouts are generated (tvude_mav.py); the CRC, SHA-256 signing, the replay table and the
-number conversions are the C module `tvmav`, so nothing here makes a float or allocates.
+number conversions are the C module `tvmav`, so nothing here makes a float or allocates. A frame
+in is one C call (`tvmav.take`: framing, message table, CRC, signature, replay, target, payload
+copy), a message out one (`tvmav.frame`: packed from its generated layout, framed, signed):
+a call from bytecode costs more on the M7 than the CRC of a whole frame.
 """
 
 from array import array
 
 from micropython import const
 from tvude_mav import (
-    ARM_ESTIMATE_CYCLE,
-    ARM_ESTIMATE_D_HAT,
-    ARM_ESTIMATE_E,
-    ARM_ESTIMATE_KAPPA,
-    ARM_ESTIMATE_N,
-    ARM_JOINT_STATE_CYCLE,
-    ARM_JOINT_STATE_N,
-    ARM_JOINT_STATE_Q,
-    ARM_JOINT_STATE_QD,
-    ARM_JOINT_STATE_QUEUED,
-    ARM_JOINT_STATE_SETPOINT_SEQ,
-    ARM_JOINT_STATE_TAU,
     ARM_JOINT_STATE_TIME_USEC,
     ARM_SETPOINT_N,
     ARM_SETPOINT_SEQ,
-    ARM_STATUS_BAD_MESSAGES,
-    ARM_STATUS_CONTROLLER,
-    ARM_STATUS_CORE_STATUS,
-    ARM_STATUS_CYCLE,
-    ARM_STATUS_DRIVE_FAULTS,
-    ARM_STATUS_JITTER_US,
-    ARM_STATUS_MAX_EXEC_US,
-    ARM_STATUS_OVERRUNS,
-    ARM_STATUS_PERIOD_MEAN_US,
-    ARM_STATUS_REASON,
-    ARM_STATUS_REJECTED_REPLAY,
-    ARM_STATUS_REJECTED_SIGNATURE,
-    ARM_STATUS_REJECTED_UNSIGNED,
-    ARM_STATUS_STATE,
-    COMMAND_ACK_COMMAND,
-    COMMAND_ACK_RESULT,
-    COMMAND_ACK_TARGET_COMPONENT,
-    COMMAND_ACK_TARGET_SYSTEM,
     COMMAND_LONG_COMMAND,
     COMMAND_LONG_PARAM1,
     COMMAND_LONG_TARGET_SYSTEM,
     CRC_ARM_ESTIMATE,
     CRC_ARM_JOINT_STATE,
+    CRC_ARM_SETPOINT,
     CRC_ARM_STATUS,
     CRC_COMMAND_ACK,
+    CRC_COMMAND_LONG,
     CRC_HEARTBEAT,
+    CRC_PARAM_REQUEST_LIST,
+    CRC_PARAM_REQUEST_READ,
+    CRC_PARAM_SET,
     CRC_PARAM_VALUE,
     CRC_STATUSTEXT,
     FW_COMPID,
     FW_SYSID,
-    HEARTBEAT_AUTOPILOT,
-    HEARTBEAT_BASE_MODE,
-    HEARTBEAT_CUSTOM_MODE,
-    HEARTBEAT_MAVLINK_VERSION,
-    HEARTBEAT_SYSTEM_STATUS,
-    HEARTBEAT_TYPE,
     ID_ARM_ESTIMATE,
     ID_ARM_JOINT_STATE,
     ID_ARM_SETPOINT,
@@ -78,16 +50,16 @@ from tvude_mav import (
     ID_PARAM_SET,
     ID_PARAM_VALUE,
     ID_STATUSTEXT,
-    LEN_ARM_ESTIMATE,
-    LEN_ARM_JOINT_STATE,
-    LEN_ARM_STATUS,
-    LEN_COMMAND_ACK,
-    LEN_HEARTBEAT,
     LEN_PARAM_VALUE,
-    LEN_STATUSTEXT,
     MAV_AUTOPILOT_GENERIC,
     MAV_PARAM_TYPE_REAL32,
     MAV_TYPE_GENERIC,
+    OUT_ARM_ESTIMATE,
+    OUT_ARM_JOINT_STATE,
+    OUT_ARM_STATUS,
+    OUT_COMMAND_ACK,
+    OUT_HEARTBEAT,
+    OUT_STATUSTEXT,
     PARAM_REQUEST_LIST_TARGET_SYSTEM,
     PARAM_REQUEST_READ_PARAM_INDEX,
     PARAM_REQUEST_READ_TARGET_SYSTEM,
@@ -97,9 +69,6 @@ from tvude_mav import (
     PARAM_VALUE_PARAM_INDEX,
     PARAM_VALUE_PARAM_TYPE,
     PARAM_VALUE_PARAM_VALUE,
-    STATUSTEXT_SEVERITY,
-    STATUSTEXT_TEXT,
-    crc_extra,
 )
 
 try:
@@ -111,6 +80,8 @@ BAD_CRC = tvmav.BAD_CRC
 OK_SIGNED = tvmav.OK_SIGNED
 OK_UNSIGNED = tvmav.OK_UNSIGNED
 REPLAY = tvmav.REPLAY
+NOT_FRAME = tvmav.NOT_FRAME
+UNSIGNED = tvmav.UNSIGNED
 
 NONE = const(0)
 SETPOINT = const(1)
@@ -134,6 +105,48 @@ C_Q = const(81)
 C_F = const(102)
 C_D = const(100)
 C_h = const(104)
+NO_TARGET = const(0xFF)
+# the faults byte of every joint when none has one (tvmav.frame zero-fills what is not given)
+NO_FAULTS = b""
+
+
+def _reads(msgid, crc, kind, signed_only, target):
+    """One entry of the table tvmav.take reads frames by."""
+    return bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16, crc, kind, signed_only, target))
+
+
+# what a frame in is: the kind of a frame not for us, our system id, then per message read its
+# kind, whether it must be signed (the messages that change state), its target_system's offset;
+# the messages the firmware only sends are checked (CRC, signature) and are OTHER
+READS = (bytes((OTHER, FW_SYSID))
+         + _reads(ID_ARM_SETPOINT, CRC_ARM_SETPOINT, SETPOINT, 1, NO_TARGET)
+         + _reads(ID_HEARTBEAT, CRC_HEARTBEAT, HEARTBEAT, 0, NO_TARGET)
+         + _reads(ID_COMMAND_LONG, CRC_COMMAND_LONG, COMMAND, 1, COMMAND_LONG_TARGET_SYSTEM)
+         + _reads(ID_PARAM_SET, CRC_PARAM_SET, PARAM_SET, 1, PARAM_SET_TARGET_SYSTEM)
+         + _reads(ID_PARAM_REQUEST_READ, CRC_PARAM_REQUEST_READ, PARAM_READ, 0,
+                  PARAM_REQUEST_READ_TARGET_SYSTEM)
+         + _reads(ID_PARAM_REQUEST_LIST, CRC_PARAM_REQUEST_LIST, PARAM_LIST, 0,
+                  PARAM_REQUEST_LIST_TARGET_SYSTEM)
+         + _reads(ID_COMMAND_ACK, CRC_COMMAND_ACK, OTHER, 0, NO_TARGET)
+         + _reads(ID_PARAM_VALUE, CRC_PARAM_VALUE, OTHER, 0, NO_TARGET)
+         + _reads(ID_STATUSTEXT, CRC_STATUSTEXT, OTHER, 0, NO_TARGET)
+         + _reads(ID_ARM_JOINT_STATE, CRC_ARM_JOINT_STATE, OTHER, 0, NO_TARGET)
+         + _reads(ID_ARM_ESTIMATE, CRC_ARM_ESTIMATE, OTHER, 0, NO_TARGET)
+         + _reads(ID_ARM_STATUS, CRC_ARM_STATUS, OTHER, 0, NO_TARGET))
+
+
+def _times(layout, offset):
+    """`layout` with the field at `offset` the product of two values (tvmav.PRODUCT)."""
+    out = bytearray(layout)
+    for r in range(7, len(out), 3):
+        if out[r] == offset:
+            out[r + 2] |= tvmav.PRODUCT
+    return bytes(out)
+
+
+# ARM_JOINT_STATE's time_usec: the cycle times its period, in 64 bits in C (a Python product
+# would be a long int, allocated, past 2**30)
+OUT_JOINT_STATE = _times(OUT_ARM_JOINT_STATE, ARM_JOINT_STATE_TIME_USEC)
 
 
 class Link:
@@ -161,71 +174,45 @@ class Link:
         self.q = memoryview(array("d", [0.0] * n))
         self.qd = memoryview(array("d", [0.0] * n))
         self.tau = memoryview(array("d", [0.0] * n))
+        self.drive_faults = bytearray(n)   # ARM_STATUS's, per joint, when a drive has one
 
     # --- in --------------------------------------------------------------------------
     def next(self, hw):
         """The next frame (a datagram is read when the last is used up): its kind."""
-        rx = self.rx
-        if self.rx_at >= self.rx_n:
-            self.rx_n = hw.link_recv(rx)
-            self.rx_at = 0
-            if not self.rx_n:
+        at = self.rx_at
+        if at >= self.rx_n:
+            got = hw.link_recv(self.rx)
+            self.rx_n = got
+            self.rx_at = at = 0
+            if not got:
                 return NONE
-            if self.rx_n > RX_LEN:       # longer than the buffer: not read, dropped
+            if got > RX_LEN:             # longer than the buffer: not read, dropped
                 self.rx_n = 0
                 self.bad += 1
                 return BAD
-        at = self.rx_at
-        size = tvmav.frame_len(rx, at, self.rx_n)
-        if size < 0:                     # not MAVLink 2 (or cut short): the rest is dropped
-            self.rx_at = self.rx_n
+        r = tvmav.take(self.st, self.rx, at, self.rx_n, self.pay, READS)
+        self.rx_at = at + (r >> 8)
+        kind = r & 0xFF
+        if kind == SETPOINT:
+            if self.pay[ARM_SETPOINT_N] == self.n:
+                return SETPOINT
             self.bad += 1
             return BAD
-        self.rx_at = at + size
-        msgid = rx[at + 7] | (rx[at + 8] << 8) | (rx[at + 9] << 16)
-        crc = crc_extra(msgid)
-        if crc < 0:
-            return OTHER
-        verdict = tvmav.accept(self.st, rx, at, crc)
-        if verdict == BAD_CRC:
+        if kind < 16:
+            if kind != OTHER:
+                self.sysid = self.rx[at + 5]
+                self.compid = self.rx[at + 6]
+            return kind
+        verdict = kind >> 4              # refused: counted
+        if verdict == REPLAY:
+            self.rejected_replay += 1
+        elif verdict == UNSIGNED:
+            self.rejected_unsigned += 1
+        elif verdict == BAD_CRC or verdict == NOT_FRAME:   # NOT_FRAME: the rest is dropped
             self.bad += 1
-            return BAD
-        if verdict != OK_SIGNED and verdict != OK_UNSIGNED:
-            if verdict == REPLAY:
-                self.rejected_replay += 1
-            else:                        # BAD_SIGNATURE, or signed while no key is set
-                self.rejected_signature += 1
-            return BAD
-        self.sysid = rx[at + 5]
-        self.compid = rx[at + 6]
-        tvmav.zero(self.pay, 0, PAY_LEN)
-        tvmav.copy(self.pay, 0, rx, at + HEADER, rx[at + 1])
-        if msgid == ID_HEARTBEAT:
-            return HEARTBEAT
-        if msgid == ID_PARAM_REQUEST_LIST:
-            return PARAM_LIST if self._for_us(PARAM_REQUEST_LIST_TARGET_SYSTEM) else OTHER
-        if msgid == ID_PARAM_REQUEST_READ:
-            return PARAM_READ if self._for_us(PARAM_REQUEST_READ_TARGET_SYSTEM) else OTHER
-        # the messages that change state: signed only
-        if verdict != OK_SIGNED:
-            if msgid == ID_ARM_SETPOINT or msgid == ID_COMMAND_LONG or msgid == ID_PARAM_SET:
-                self.rejected_unsigned += 1
-                return BAD
-            return OTHER
-        if msgid == ID_ARM_SETPOINT:
-            if self.pay[ARM_SETPOINT_N] != self.n:
-                self.bad += 1
-                return BAD
-            return SETPOINT
-        if msgid == ID_COMMAND_LONG:
-            return COMMAND if self._for_us(COMMAND_LONG_TARGET_SYSTEM) else OTHER
-        if msgid == ID_PARAM_SET:
-            return PARAM_SET if self._for_us(PARAM_SET_TARGET_SYSTEM) else OTHER
-        return OTHER
-
-    def _for_us(self, at):
-        target = self.pay[at]
-        return target == 0 or target == FW_SYSID
+        else:                            # BAD_SIGNATURE, or signed while no key is set
+            self.rejected_signature += 1
+        return BAD
 
     def setpoint_seq(self):
         return tvmav.get(self.pay, ARM_SETPOINT_SEQ, C_I) & SEQ_MASK
@@ -241,112 +228,72 @@ class Link:
         return tvmav.get(self.pay, PARAM_REQUEST_READ_PARAM_INDEX, C_h)
 
     # --- out -------------------------------------------------------------------------
-    def _begin(self, length):
-        """Room for a frame with a payload of `length`: its payload offset in self.tx."""
-        if self.tx_n + FRAME_MAX > TX_LEN:
-            self.flush(self.hw)          # the queue is full: this datagram leaves now
-        at = self.tx_n + HEADER
-        tvmav.zero(self.tx, at, length)
-        return at
-
-    def _end(self, length, msgid, crc):
-        self.tx_n += tvmav.finish(self.tx, self.tx_n, length, msgid, crc, self.seq, FW_SYSID,
-                                  FW_COMPID, self.st)
-        self.seq = (self.seq + 1) & 0xFF
-
     def flush(self, hw):
         if self.tx_n:
             hw.link_send(self.tx, self.tx_n)
             self.tx_n = 0
 
+    def _room(self, frames):
+        """Room in self.tx for `frames` more frames."""
+        if self.tx_n + frames * FRAME_MAX > TX_LEN:
+            self.flush(self.hw)          # the queue is full: this datagram leaves now
+
+    def _sent(self, size):
+        self.tx_n += size
+        self.seq = (self.seq + 1) & 0xFF
+
     def heartbeat(self, state, base_mode, system_status):
-        o = self._begin(LEN_HEARTBEAT)
-        if o < 0:
-            return
-        b = self.tx
-        b[o + HEARTBEAT_CUSTOM_MODE] = state
-        b[o + HEARTBEAT_TYPE] = MAV_TYPE_GENERIC
-        b[o + HEARTBEAT_AUTOPILOT] = MAV_AUTOPILOT_GENERIC
-        b[o + HEARTBEAT_BASE_MODE] = base_mode
-        b[o + HEARTBEAT_SYSTEM_STATUS] = system_status
-        b[o + HEARTBEAT_MAVLINK_VERSION] = 3
-        self._end(LEN_HEARTBEAT, ID_HEARTBEAT, CRC_HEARTBEAT)
+        self._room(1)
+        self._sent(tvmav.frame(self.tx, self.tx_n, self.seq, self.st, OUT_HEARTBEAT,
+                               MAV_TYPE_GENERIC, MAV_AUTOPILOT_GENERIC, base_mode, state,
+                               system_status, 3))
 
     def ack(self, command, result):
-        o = self._begin(LEN_COMMAND_ACK)
-        if o < 0:
-            return
-        b = self.tx
-        tvmav.put(b, o + COMMAND_ACK_COMMAND, command, C_H)
-        b[o + COMMAND_ACK_RESULT] = result
-        b[o + COMMAND_ACK_TARGET_SYSTEM] = self.sysid
-        b[o + COMMAND_ACK_TARGET_COMPONENT] = self.compid
-        self._end(LEN_COMMAND_ACK, ID_COMMAND_ACK, CRC_COMMAND_ACK)
+        self._room(1)
+        self._sent(tvmav.frame(self.tx, self.tx_n, self.seq, self.st, OUT_COMMAND_ACK, command,
+                               result, 0, 0, self.sysid, self.compid))
 
     def param_value(self, ids, values, index, count):
         """PARAM_VALUE of entry `index` (its id: 16 bytes of `ids`; value: values[index])."""
-        o = self._begin(LEN_PARAM_VALUE)
-        if o < 0:
-            return
+        self._room(1)
         b = self.tx
+        o = self.tx_n + HEADER           # its payload, packed here (a value of an array)
+        tvmav.zero(b, o, LEN_PARAM_VALUE)
         tvmav.putf(b, o + PARAM_VALUE_PARAM_VALUE, values, index, 1, C_F)
         tvmav.put(b, o + PARAM_VALUE_PARAM_COUNT, count, C_H)
         tvmav.put(b, o + PARAM_VALUE_PARAM_INDEX, index, C_H)
         tvmav.copy(b, o + PARAM_VALUE_PARAM_ID, ids, 16 * index, 16)
         b[o + PARAM_VALUE_PARAM_TYPE] = MAV_PARAM_TYPE_REAL32
-        self._end(LEN_PARAM_VALUE, ID_PARAM_VALUE, CRC_PARAM_VALUE)
+        self._sent(tvmav.finish(b, self.tx_n, LEN_PARAM_VALUE, ID_PARAM_VALUE, CRC_PARAM_VALUE,
+                                self.seq, FW_SYSID, FW_COMPID, self.st))
 
     def statustext(self, severity, text):
-        o = self._begin(LEN_STATUSTEXT)
-        if o < 0:
-            return
-        self.tx[o + STATUSTEXT_SEVERITY] = severity
-        tvmav.copy(self.tx, o + STATUSTEXT_TEXT, text, 0, len(text))
-        self._end(LEN_STATUSTEXT, ID_STATUSTEXT, CRC_STATUSTEXT)
+        self._room(1)
+        self._sent(tvmav.frame(self.tx, self.tx_n, self.seq, self.st, OUT_STATUSTEXT, severity,
+                               text, 0, 0))
 
     def telemetry(self, k, period_us, seq, queued, state, controller, reason, status, stats,
                   faults, fault_joints, e, d_hat, kappa):
-        """ARM_JOINT_STATE, ARM_ESTIMATE and ARM_STATUS of cycle k."""
+        """ARM_JOINT_STATE, ARM_ESTIMATE and ARM_STATUS of cycle k: one tvmav.frame each
+        (the values in the messages' declared order, pymavlink's)."""
         n = self.n
+        self._room(3)
         b = self.tx
-        o = self._begin(LEN_ARM_JOINT_STATE)
-        if o < 0:
-            return
-        tvmav.put(b, o + ARM_JOINT_STATE_TIME_USEC, k, C_Q, period_us)
-        tvmav.put(b, o + ARM_JOINT_STATE_CYCLE, k, C_I)
-        tvmav.put(b, o + ARM_JOINT_STATE_SETPOINT_SEQ, seq, C_I)
-        b[o + ARM_JOINT_STATE_N] = n
-        b[o + ARM_JOINT_STATE_QUEUED] = queued
-        tvmav.putf(b, o + ARM_JOINT_STATE_Q, self.q, 0, n, C_F)
-        tvmav.putf(b, o + ARM_JOINT_STATE_QD, self.qd, 0, n, C_F)
-        tvmav.putf(b, o + ARM_JOINT_STATE_TAU, self.tau, 0, n, C_F)
-        self._end(LEN_ARM_JOINT_STATE, ID_ARM_JOINT_STATE, CRC_ARM_JOINT_STATE)
-        o = self._begin(LEN_ARM_ESTIMATE)
-        if o < 0:
-            return
-        tvmav.put(b, o + ARM_ESTIMATE_CYCLE, k, C_I)
-        b[o + ARM_ESTIMATE_N] = n
-        tvmav.putf(b, o + ARM_ESTIMATE_E, e, 0, n, C_F)
-        tvmav.putf(b, o + ARM_ESTIMATE_D_HAT, d_hat, 0, n, C_F)
-        tvmav.putf(b, o + ARM_ESTIMATE_KAPPA, kappa, 0, n, C_F)
-        self._end(LEN_ARM_ESTIMATE, ID_ARM_ESTIMATE, CRC_ARM_ESTIMATE)
-        o = self._begin(LEN_ARM_STATUS)
-        if o < 0:
-            return
-        tvmav.put(b, o + ARM_STATUS_CYCLE, k, C_I)
-        b[o + ARM_STATUS_STATE] = state
-        b[o + ARM_STATUS_CONTROLLER] = controller
-        tvmav.put(b, o + ARM_STATUS_REASON, reason, C_H)
-        tvmav.put(b, o + ARM_STATUS_CORE_STATUS, status, C_I)
-        tvmav.put(b, o + ARM_STATUS_PERIOD_MEAN_US, stats.mean, C_F)
-        tvmav.put(b, o + ARM_STATUS_JITTER_US, stats.jitter, C_F)
-        tvmav.put(b, o + ARM_STATUS_MAX_EXEC_US, stats.max_exec, C_F)
-        tvmav.put(b, o + ARM_STATUS_OVERRUNS, stats.overruns, C_I)
-        tvmav.put(b, o + ARM_STATUS_REJECTED_UNSIGNED, self.rejected_unsigned & 0xFFFF, C_H)
-        tvmav.put(b, o + ARM_STATUS_REJECTED_SIGNATURE, self.rejected_signature & 0xFFFF, C_H)
-        tvmav.put(b, o + ARM_STATUS_REJECTED_REPLAY, self.rejected_replay & 0xFFFF, C_H)
-        tvmav.put(b, o + ARM_STATUS_BAD_MESSAGES, self.bad & 0xFFFF, C_H)
-        for j in range(n):
-            if fault_joints & (1 << j):
-                b[o + ARM_STATUS_DRIVE_FAULTS + j] = faults & 0xFF
-        self._end(LEN_ARM_STATUS, ID_ARM_STATUS, CRC_ARM_STATUS)
+        st = self.st
+        s0 = self.seq
+        at = self.tx_n
+        at += tvmav.frame(b, at, s0, st, OUT_JOINT_STATE, k, period_us, k, n, seq, queued,
+                          self.q, self.qd, self.tau)
+        at += tvmav.frame(b, at, (s0 + 1) & 0xFF, st, OUT_ARM_ESTIMATE, k, n, e, d_hat, kappa)
+        drive_faults = NO_FAULTS
+        if fault_joints:
+            drive_faults = self.drive_faults
+            for j in range(n):
+                drive_faults[j] = faults & 0xFF if fault_joints & (1 << j) else 0
+        at += tvmav.frame(b, at, (s0 + 2) & 0xFF, st, OUT_ARM_STATUS, k, state, controller,
+                          reason, status, stats.mean, stats.jitter, stats.max_exec,
+                          stats.overruns, self.rejected_unsigned & 0xFFFF,
+                          self.rejected_signature & 0xFFFF, self.rejected_replay & 0xFFFF,
+                          self.bad & 0xFFFF, drive_faults)
+        self.tx_n = at
+        self.seq = (s0 + 3) & 0xFF

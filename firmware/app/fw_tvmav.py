@@ -17,6 +17,9 @@ BAD_CRC = 2
 BAD_SIGNATURE = 3
 REPLAY = 4
 NO_KEY = 5
+NOT_FRAME = 6
+UNSIGNED = 7
+PRODUCT = 0x80
 _HEADER = 10
 _STREAMS = 8
 _FMT = {66: "B", 98: "b", 72: "H", 104: "h", 73: "I", 105: "i", 81: "Q", 113: "q", 102: "f",
@@ -63,11 +66,18 @@ def putf(buf, off, src, start, count, code):
             struct.pack_into("<" + f, buf, off + i * size, int(x))
 
 
-def getf(buf, off, dst, start, count, code):
+def getf(buf, off, dst, start, count, code, stride=None, times=1):
     f = _FMT[code]
     size = struct.calcsize(f)
-    for i in range(count):
-        dst[start + i] = float(struct.unpack_from("<" + f, buf, off + i * size)[0])
+    if stride is None:
+        stride = count * size
+    bad = 0
+    for t in range(times):
+        for i in range(count):
+            v = float(struct.unpack_from("<" + f, buf, off + t * stride + i * size)[0])
+            bad += v != v or v in (float("inf"), float("-inf"))
+            dst[start + t * count + i] = v
+    return bad
 
 
 def put(buf, off, value, code, mul=1):
@@ -153,11 +163,72 @@ def finish(buf, off, plen, msgid, extra, seq, sysid, compid, st):
     return n - off
 
 
+
+def frame(buf, off, seq, st, layout, *values):
+    plen = layout[4]
+    for i in range(plen):
+        buf[off + _HEADER + i] = 0
+    v = 0
+    for r in range(7, len(layout), 3):
+        at, code, count = off + _HEADER + layout[r], layout[r + 1], layout[r + 2]
+        if count & PRODUCT:
+            put(buf, at, values[v], code, values[v + 1])
+            v += 2
+            continue
+        x = values[v]
+        v += 1
+        if count == 1:
+            put(buf, at, x, code)
+        elif isinstance(x, (bytes, bytearray)):
+            data = bytes(x[:count])
+            buf[at:at + len(data)] = data
+        else:
+            putf(buf, at, x, 0, min(len(x), count), code)
+    if v != len(values):
+        raise TypeError("values do not match the layout")
+    msgid = layout[0] | (layout[1] << 8) | (layout[2] << 16)
+    return finish(buf, off, plen, msgid, layout[3], seq, layout[5], layout[6], st)
+
 def frame_len(buf, off, avail):
     if off + _HEADER > avail or buf[off] != 0xFD or buf[off + 2] & 0xFE:
         return -1
     n = _HEADER + buf[off + 1] + 2 + (13 if buf[off + 2] & 1 else 0)
     return n if off + n <= avail else -1
+
+
+def take(st, buf, off, avail, pay, table):
+    size = frame_len(buf, off, avail) if avail <= len(buf) else -1
+    if size < 0:
+        return (max(avail - off, 0) << 8) | (NOT_FRAME << 4)
+    msgid = buf[off + 7] | (buf[off + 8] << 8) | (buf[off + 9] << 16)
+    for r in range(2, len(table) - 6, 7):
+        if table[r] | (table[r + 1] << 8) | (table[r + 2] << 16) == msgid:
+            break
+    else:
+        return (size << 8) | table[0]
+    verdict = accept(st, buf, off, table[r + 3])
+    if verdict != OK_SIGNED and verdict != OK_UNSIGNED:
+        return (size << 8) | (verdict << 4)
+    plen = min(buf[off + 1], len(pay))
+    pay[0:plen] = bytes(buf[off + _HEADER:off + _HEADER + plen])
+    for i in range(plen, len(pay)):
+        pay[i] = 0
+    if table[r + 5] and verdict != OK_SIGNED:
+        return (size << 8) | (UNSIGNED << 4)
+    target = table[r + 6]
+    if target != 0xFF and target < len(pay) and pay[target] not in (0, table[1]):
+        return (size << 8) | table[0]
+    return (size << 8) | (table[r + 4] & 0x0F)
+
+
+def seek(buf, off, avail, msgid):
+    while True:
+        size = frame_len(buf, off, avail) if avail <= len(buf) else -1
+        if size < 0:
+            return -1
+        if buf[off + 7] | (buf[off + 8] << 8) | (buf[off + 9] << 16) == msgid:
+            return off
+        off += size
 
 
 def accept(st, buf, off, extra):

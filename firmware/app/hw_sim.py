@@ -1,35 +1,64 @@
 """Hardware layer with no hardware, for the emulated Cortex-M7 (QEMU) and the benchmark:
-every tick hands over the same feedback frames and setpoint (a signed MAVLink frame), and
+every tick hands over the same feedback frames and a setpoint (a signed MAVLink frame), and
 commands at given cycles (made on the host: the bus definition's frames, pymavlink's); what
 the firmware sends is kept in memory. Nothing here allocates after construction. The frames
 are handed over as the records of one buffer, and the commands taken in one call, as the
 Teensy's layer does with the C module's can_recv_all and send_all (what a driver costs per
 frame is not here).
 
-A replayed frame would be refused (its signature's timestamp is not newer), so the sim plays
-the host's end too: every link frame is signed afresh with `key` before it is handed over
-(tvmav.finish, its timestamp one more each time).
+The host's end of the link is played at construction, not in the cycle: a replayed frame would
+be refused (its signature's timestamp must be newer), so every link frame of the run is signed
+here with `key` (tvmav.finish, timestamps one more each), in the order it will be handed over:
+the commands whole, the setpoints as the 12 bytes that differ between them (timestamp and
+signature; the frames are otherwise the same). `cycles` ticks get a setpoint each, and `spare`
+more are signed for whoever reads past the last tick (the benchmark's drain alone); after the
+last the host falls silent (link_recv returns 0, and the firmware holds). Handing a setpoint
+over is then what a driver does, one copy: the frame's fixed part is written into the
+firmware's buffer once (again after a command took its place) and each tick only its tail (the
+firmware never writes into its receive buffer; if it did, the signature check would refuse
+the frame).
 """
 
 import tvmav
 from fw_drives import REC, put_record
 from tvude_mav import ARM_STATUS_REASON, ARM_STATUS_STATE, ID_ARM_STATUS, crc_extra
 
+TAIL = 12            # a signed frame's timestamp (6) and signature (6)
+FRAME_MAX = 280
+
 
 class Hardware:
-    def __init__(self, frames, setpoint, commands, cycles, key=None):
+    def __init__(self, frames, setpoint, commands, cycles, key=None, spare=0):
         self.frames = tuple((can_id, memoryview(data)) for can_id, data in frames)
         self.rx = bytearray(max(1, len(frames)) * REC)
         for i, (can_id, data) in enumerate(frames):
             put_record(memoryview(self.rx), i, can_id, data)
         self.n_frames = len(frames)
-        self.setpoint = bytearray(setpoint)
-        self.commands = {k: bytearray(v) for k, v in commands.items()}  # {cycle: frame}
         self.key = key
         self.timestamp = bytes(6)
-        self.host = bytearray(tvmav.STATE_LEN)   # the host end's signing state
+        self.host = None                   # the host end's signing state
         if key is not None:
+            self.host = bytearray(tvmav.STATE_LEN)
             tvmav.set_key(self.host, key, 0, b"\x01\x00\x00\x00\x00\x00")
+        self.setpoint = bytearray(FRAME_MAX)
+        self.setpoint[0:len(setpoint)] = setpoint
+        self.sp_len = self._sign(self.setpoint)
+        count = cycles + spare
+        self.tails = bytearray(TAIL * count) if key is not None else None
+        self.commands = {}                 # {cycle: signed frame}
+        for i in range(count):             # the host's frames in the order they are sent
+            cmd = commands.get(i) if i < cycles else None
+            if cmd is not None:
+                f = bytearray(FRAME_MAX)
+                f[0:len(cmd)] = cmd
+                self.commands[i] = memoryview(f)[0:self._sign(f)]
+            if key is not None:
+                self._sign(self.setpoint)
+                at = self.sp_len - TAIL
+                self.tails[TAIL * i:TAIL * (i + 1)] = self.setpoint[at:self.sp_len]
+        self.sp_count = count
+        self.sp_next = 0                   # the next setpoint handed over
+        self.primed = None                 # the buffer holding the setpoint's fixed part
         self.k = -1
         self.tick_us = 0
         self.peer = True
@@ -39,7 +68,15 @@ class Hardware:
         self.last_data = bytearray(64)
         self.states = bytearray(cycles)    # the telemetry's state byte, per cycle
         self.reasons = bytearray(cycles)   # and the low byte of its reason
-        self.link_step = 0
+        self.link_step = 0                 # this tick: 0 a command due, 1 the setpoint, 2 none
+
+    def _sign(self, f):
+        """The frame in f signed by the host (unsigned without a key), in place: its length."""
+        msgid = f[7] | (f[8] << 8) | (f[9] << 16)
+        return tvmav.finish(f, 0, f[1], msgid, crc_extra(msgid), f[4], f[5], f[6], self.host)
+
+    def setpoints_left(self):
+        return self.sp_count - self.sp_next
 
     def wait_tick(self, drives):
         self.k += 1
@@ -53,41 +90,41 @@ class Hardware:
     def learn_peer(self):
         pass
 
-    def _signed(self, f, buf):
-        """The frame f signed afresh, copied into buf: its length."""
-        msgid = f[7] | (f[8] << 8) | (f[9] << 16)
-        n = tvmav.finish(f, 0, f[1], msgid, crc_extra(msgid), f[4], f[5], f[6], self.host)
-        buf[0:n] = f
-        return n
-
     def link_recv(self, buf):
         s = self.link_step
-        self.link_step = s + 1
         if s == 0:
+            self.link_step = 1
             cmd = self.commands.get(self.k)
             if cmd is not None:
-                return self._signed(cmd, buf)
+                n = len(cmd)
+                tvmav.copy(buf, 0, cmd, 0, n)
+                self.primed = None
+                return n
             s = 1
-            self.link_step = 2
         if s == 1:
-            return self._signed(self.setpoint, buf)
+            self.link_step = 2
+            i = self.sp_next
+            if i >= self.sp_count:
+                return 0
+            self.sp_next = i + 1
+            n = self.sp_len
+            if self.primed is not buf:
+                tvmav.copy(buf, 0, self.setpoint, 0, n)
+                self.primed = buf
+            if self.tails is not None:
+                tvmav.copy(buf, n - TAIL, self.tails, TAIL * i, TAIL)
+            return n
         return 0
 
     def link_send(self, buf, n):
         """Keeps the state and the reason's low byte of the ARM_STATUS among the frames."""
-        at = 0
-        while at < n:
-            size = tvmav.frame_len(buf, at, n)
-            if size < 0:
-                return
-            if buf[at + 7] | (buf[at + 8] << 8) | (buf[at + 9] << 16) == ID_ARM_STATUS:
-                plen = buf[at + 1]
-                p = at + 10
-                self.states[self.k] = buf[p + ARM_STATUS_STATE] if plen > ARM_STATUS_STATE \
-                    else 0
-                self.reasons[self.k] = buf[p + ARM_STATUS_REASON] \
-                    if plen > ARM_STATUS_REASON else 0
-            at += size
+        at = tvmav.seek(buf, 0, n, ID_ARM_STATUS)
+        if at >= 0:
+            plen = buf[at + 1]
+            p = at + 10
+            self.states[self.k] = buf[p + ARM_STATUS_STATE] if plen > ARM_STATUS_STATE else 0
+            self.reasons[self.k] = buf[p + ARM_STATUS_REASON] if plen > ARM_STATUS_REASON \
+                else 0
 
     def can_send(self, bus, can_id, data):
         self.sent += 1

@@ -5,10 +5,13 @@
 // (tvude_mav.py, codegen/mavlink.py); nothing here knows a message.
 //
 //   st = bytearray(tvmav.STATE_LEN); tvmav.set_key(st, key32, link_id, timestamp_bytes6)
-//   n = tvmav.finish(buf, plen, msgid, crc_extra, seq, sysid, compid, st)   # frame in buf[0:n]
-//   r = tvmav.accept(st, buf, off, avail, crc_extra)   # OK_SIGNED, OK_UNSIGNED, BAD_CRC, ...
+//   r = tvmav.take(st, buf, off, avail, pay, table)   # one frame in: (size << 8) | kind/verdict
+//   n = tvmav.frame(buf, off, seq, st, layout, *values)  # one message out, packed and signed
+//   n = tvmav.finish(buf, off, plen, msgid, crc_extra, seq, sysid, compid, st)  # payload given
 //
-// Nothing here allocates: every function works on buffers given to it.
+// Nothing here allocates: every function works on buffers given to it. The receive path and
+// the telemetry are one call each, because a call from bytecode costs ~600 M7 instructions:
+// more than the CRC of a whole frame.
 #include <string.h>
 #include <math.h>
 
@@ -30,26 +33,64 @@
 #define STREAM_LEN 10
 #define STATE_LEN (ST_STREAMS + STREAMS * STREAM_LEN)
 
-enum { OK_SIGNED = 0, OK_UNSIGNED = 1, BAD_CRC = 2, BAD_SIGNATURE = 3, REPLAY = 4, NO_KEY = 5 };
+enum { OK_SIGNED = 0, OK_UNSIGNED = 1, BAD_CRC = 2, BAD_SIGNATURE = 3, REPLAY = 4, NO_KEY = 5,
+       NOT_FRAME = 6, UNSIGNED = 7 };
+#define PRODUCT 0x80   // a layout record's count flag: the field is the product of two values
 
-// --- X.25 CRC (MAVLink's crc_accumulate) ------------------------------------------------------
-static uint16_t crc_acc(uint16_t crc, uint8_t b) {
-    uint8_t tmp = b ^ (uint8_t)(crc & 0xff);
-    tmp ^= (uint8_t)(tmp << 4);
-    return (crc >> 8) ^ ((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4);
+// --- X.25 CRC (MAVLink's crc_accumulate), a table a byte --------------------------------------
+// CRC_TABLE[t] = (t' << 8) ^ (t' << 3) ^ (t' >> 4), t' = (t ^ (t << 4)) & 0xff: crc_accumulate
+// is then crc = (crc >> 8) ^ CRC_TABLE[(crc ^ byte) & 0xff] (5 instructions a byte instead of 15)
+static const uint16_t CRC_TABLE[256] = {
+    0x0000, 0x1189, 0x2312, 0x329b, 0x4624, 0x57ad, 0x6536, 0x74bf, 0x8c48, 0x9dc1,
+    0xaf5a, 0xbed3, 0xca6c, 0xdbe5, 0xe97e, 0xf8f7, 0x1081, 0x0108, 0x3393, 0x221a,
+    0x56a5, 0x472c, 0x75b7, 0x643e, 0x9cc9, 0x8d40, 0xbfdb, 0xae52, 0xdaed, 0xcb64,
+    0xf9ff, 0xe876, 0x2102, 0x308b, 0x0210, 0x1399, 0x6726, 0x76af, 0x4434, 0x55bd,
+    0xad4a, 0xbcc3, 0x8e58, 0x9fd1, 0xeb6e, 0xfae7, 0xc87c, 0xd9f5, 0x3183, 0x200a,
+    0x1291, 0x0318, 0x77a7, 0x662e, 0x54b5, 0x453c, 0xbdcb, 0xac42, 0x9ed9, 0x8f50,
+    0xfbef, 0xea66, 0xd8fd, 0xc974, 0x4204, 0x538d, 0x6116, 0x709f, 0x0420, 0x15a9,
+    0x2732, 0x36bb, 0xce4c, 0xdfc5, 0xed5e, 0xfcd7, 0x8868, 0x99e1, 0xab7a, 0xbaf3,
+    0x5285, 0x430c, 0x7197, 0x601e, 0x14a1, 0x0528, 0x37b3, 0x263a, 0xdecd, 0xcf44,
+    0xfddf, 0xec56, 0x98e9, 0x8960, 0xbbfb, 0xaa72, 0x6306, 0x728f, 0x4014, 0x519d,
+    0x2522, 0x34ab, 0x0630, 0x17b9, 0xef4e, 0xfec7, 0xcc5c, 0xddd5, 0xa96a, 0xb8e3,
+    0x8a78, 0x9bf1, 0x7387, 0x620e, 0x5095, 0x411c, 0x35a3, 0x242a, 0x16b1, 0x0738,
+    0xffcf, 0xee46, 0xdcdd, 0xcd54, 0xb9eb, 0xa862, 0x9af9, 0x8b70, 0x8408, 0x9581,
+    0xa71a, 0xb693, 0xc22c, 0xd3a5, 0xe13e, 0xf0b7, 0x0840, 0x19c9, 0x2b52, 0x3adb,
+    0x4e64, 0x5fed, 0x6d76, 0x7cff, 0x9489, 0x8500, 0xb79b, 0xa612, 0xd2ad, 0xc324,
+    0xf1bf, 0xe036, 0x18c1, 0x0948, 0x3bd3, 0x2a5a, 0x5ee5, 0x4f6c, 0x7df7, 0x6c7e,
+    0xa50a, 0xb483, 0x8618, 0x9791, 0xe32e, 0xf2a7, 0xc03c, 0xd1b5, 0x2942, 0x38cb,
+    0x0a50, 0x1bd9, 0x6f66, 0x7eef, 0x4c74, 0x5dfd, 0xb58b, 0xa402, 0x9699, 0x8710,
+    0xf3af, 0xe226, 0xd0bd, 0xc134, 0x39c3, 0x284a, 0x1ad1, 0x0b58, 0x7fe7, 0x6e6e,
+    0x5cf5, 0x4d7c, 0xc60c, 0xd785, 0xe51e, 0xf497, 0x8028, 0x91a1, 0xa33a, 0xb2b3,
+    0x4a44, 0x5bcd, 0x6956, 0x78df, 0x0c60, 0x1de9, 0x2f72, 0x3efb, 0xd68d, 0xc704,
+    0xf59f, 0xe416, 0x90a9, 0x8120, 0xb3bb, 0xa232, 0x5ac5, 0x4b4c, 0x79d7, 0x685e,
+    0x1ce1, 0x0d68, 0x3ff3, 0x2e7a, 0xe70e, 0xf687, 0xc41c, 0xd595, 0xa12a, 0xb0a3,
+    0x8238, 0x93b1, 0x6b46, 0x7acf, 0x4854, 0x59dd, 0x2d62, 0x3ceb, 0x0e70, 0x1ff9,
+    0xf78f, 0xe606, 0xd49d, 0xc514, 0xb1ab, 0xa022, 0x92b9, 0x8330, 0x7bc7, 0x6a4e,
+    0x58d5, 0x495c, 0x3de3, 0x2c6a, 0x1ef1, 0x0f78,
+};
+
+#define CRC_STEP(crc, byte) (((crc) >> 8) ^ CRC_TABLE[((crc) ^ (byte)) & 0xff])
+
+__attribute__((optimize("O2"))) static uint32_t crc_bytes(uint32_t crc, const uint8_t *p,
+                                                         size_t n) {
+    const uint8_t *end = p + n;
+    for (; end - p >= 4; p += 4) {
+        crc = CRC_STEP(crc, p[0]);
+        crc = CRC_STEP(crc, p[1]);
+        crc = CRC_STEP(crc, p[2]);
+        crc = CRC_STEP(crc, p[3]);
+    }
+    for (; p < end; ++p) {
+        crc = CRC_STEP(crc, *p);
+    }
+    return crc;
 }
 
 static uint16_t frame_crc(const uint8_t *f, size_t plen, uint8_t extra) {
-    uint16_t crc = 0xffff;
-    for (size_t i = 1; i < HEADER_LEN + plen; ++i) {
-        crc = crc_acc(crc, f[i]);
-    }
-    return crc_acc(crc, extra);
+    return CRC_STEP(crc_bytes(0xffff, f + 1, HEADER_LEN - 1 + plen), extra);
 }
 
 // --- SHA-256 (FIPS 180-4), just enough for the signature --------------------------------------
-typedef struct { uint32_t h[8]; uint8_t block[64]; size_t fill; uint64_t total; } sha256_t;
-
 static const uint32_t K256[64] = {
     0x428a2f98, 0x71374491, 0xb5c0fbcf, 0xe9b5dba5, 0x3956c25b, 0x59f111f1, 0x923f82a4, 0xab1c5ed5,
     0xd807aa98, 0x12835b01, 0x243185be, 0x550c7dc3, 0x72be5d74, 0x80deb1fe, 0x9bdc06a7, 0xc19bf174,
@@ -62,82 +103,87 @@ static const uint32_t K256[64] = {
 };
 
 #define ROR(x, n) (((x) >> (n)) | ((x) << (32 - (n))))
+#define BSIG0(a) (ROR(a, 2) ^ ROR(a, 13) ^ ROR(a, 22))
+#define BSIG1(e) (ROR(e, 6) ^ ROR(e, 11) ^ ROR(e, 25))
+#define SSIG0(x) (ROR(x, 7) ^ ROR(x, 18) ^ ((x) >> 3))
+#define SSIG1(x) (ROR(x, 17) ^ ROR(x, 19) ^ ((x) >> 10))
+#define CH(e, f, g) ((g) ^ ((e) & ((f) ^ (g))))
+#define MAJ(a, b, c) (((a) & (b)) | ((c) & ((a) | (b))))
+// one round with the eight working variables named in place (no shuffling between rounds)
+#define ROUND(a, b, c, d, e, f, g, h, i) do { \
+        uint32_t t1 = h + BSIG1(e) + CH(e, f, g) + K256[i] + w[i]; \
+        d += t1; \
+        h = t1 + BSIG0(a) + MAJ(a, b, c); \
+    } while (0)
+#define ROUND8(i) \
+    ROUND(a, b, c, d, e, f, g, h, i);     ROUND(h, a, b, c, d, e, f, g, i + 1); \
+    ROUND(g, h, a, b, c, d, e, f, i + 2); ROUND(f, g, h, a, b, c, d, e, i + 3); \
+    ROUND(e, f, g, h, a, b, c, d, i + 4); ROUND(d, e, f, g, h, a, b, c, i + 5); \
+    ROUND(c, d, e, f, g, h, a, b, i + 6); ROUND(b, c, d, e, f, g, h, a, i + 7)
+#define SCHED(i) w[i] = w[(i) - 16] + SSIG0(w[(i) - 15]) + w[(i) - 7] + SSIG1(w[(i) - 2])
+#define SCHED8(i) SCHED(i); SCHED((i) + 1); SCHED((i) + 2); SCHED((i) + 3); \
+    SCHED((i) + 4); SCHED((i) + 5); SCHED((i) + 6); SCHED((i) + 7)
 
-// the firmware is built -Os; the hash of every signed frame is the link's hot spot
-__attribute__((optimize("O2"))) static void sha256_block(sha256_t *s, const uint8_t *p) {
-    uint32_t w[64], a, b, c, d, e, f, g, h;
+static uint32_t load_be32(const uint8_t *p) {
+    return ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) | ((uint32_t)p[2] << 8) | p[3];
+}
+
+// the hash of every signed frame is the link's hot spot (5 blocks a setpoint): the rounds
+// unrolled (GCC then keeps the working variables in registers: ~2 300 M7 instructions a block
+// instead of ~3 400 as a loop), built -O2 where the firmware is -Os
+__attribute__((optimize("O2"))) static void sha256_block(uint32_t *hs, const uint8_t *p) {
+    uint32_t w[64];
     for (int i = 0; i < 16; ++i) {
-        w[i] = ((uint32_t)p[4 * i] << 24) | ((uint32_t)p[4 * i + 1] << 16)
-            | ((uint32_t)p[4 * i + 2] << 8) | p[4 * i + 3];
+        w[i] = load_be32(p + 4 * i);
     }
-    for (int i = 16; i < 64; ++i) {
-        uint32_t s0 = ROR(w[i - 15], 7) ^ ROR(w[i - 15], 18) ^ (w[i - 15] >> 3);
-        uint32_t s1 = ROR(w[i - 2], 17) ^ ROR(w[i - 2], 19) ^ (w[i - 2] >> 10);
-        w[i] = w[i - 16] + s0 + w[i - 7] + s1;
-    }
-    a = s->h[0]; b = s->h[1]; c = s->h[2]; d = s->h[3];
-    e = s->h[4]; f = s->h[5]; g = s->h[6]; h = s->h[7];
-    for (int i = 0; i < 64; ++i) {
-        uint32_t t1 = h + (ROR(e, 6) ^ ROR(e, 11) ^ ROR(e, 25)) + ((e & f) ^ (~e & g)) + K256[i]
-            + w[i];
-        uint32_t t2 = (ROR(a, 2) ^ ROR(a, 13) ^ ROR(a, 22)) + ((a & b) ^ (a & c) ^ (b & c));
-        h = g; g = f; f = e; e = d + t1; d = c; c = b; b = a; a = t1 + t2;
-    }
-    s->h[0] += a; s->h[1] += b; s->h[2] += c; s->h[3] += d;
-    s->h[4] += e; s->h[5] += f; s->h[6] += g; s->h[7] += h;
+    SCHED8(16); SCHED8(24); SCHED8(32); SCHED8(40); SCHED8(48); SCHED8(56);
+    uint32_t a = hs[0], b = hs[1], c = hs[2], d = hs[3], e = hs[4], f = hs[5], g = hs[6],
+        h = hs[7];
+    ROUND8(0); ROUND8(8); ROUND8(16); ROUND8(24); ROUND8(32); ROUND8(40); ROUND8(48); ROUND8(56);
+    hs[0] += a; hs[1] += b; hs[2] += c; hs[3] += d;
+    hs[4] += e; hs[5] += f; hs[6] += g; hs[7] += h;
 }
 
-static void sha256_init(sha256_t *s) {
-    static const uint32_t h0[8] = {0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f,
-                                   0x9b05688c, 0x1f83d9ab, 0x5be0cd19};
-    memcpy(s->h, h0, sizeof h0);
-    s->fill = 0;
-    s->total = 0;
-}
-
-static void sha256_update(sha256_t *s, const uint8_t *p, size_t n) {
-    s->total += n;
-    while (n > 0) {
-        size_t take = 64 - s->fill < n ? 64 - s->fill : n;
-        memcpy(s->block + s->fill, p, take);
-        s->fill += take;
-        p += take;
-        n -= take;
-        if (s->fill == 64) {
-            sha256_block(s, s->block);
-            s->fill = 0;
-        }
-    }
-}
-
-// the first 6 bytes of the digest: all a MAVLink signature keeps
-static void sha256_first6(sha256_t *s, uint8_t *out) {
-    uint64_t bits = s->total * 8;
-    // the padding written into the block at once: 0x80, zeros to 56 bytes (into a second
-    // block if the first has no room for the length), the length in bits, big-endian
-    s->block[s->fill++] = 0x80;
-    if (s->fill > 56) {
-        memset(s->block + s->fill, 0, 64 - s->fill);
-        sha256_block(s, s->block);
-        s->fill = 0;
-    }
-    memset(s->block + s->fill, 0, 56 - s->fill);
-    for (int i = 0; i < 8; ++i) {
-        s->block[56 + i] = (uint8_t)(bits >> (56 - 8 * i));
-    }
-    sha256_block(s, s->block);
-    for (int i = 0; i < 6; ++i) {
-        out[i] = (uint8_t)(s->h[i / 4] >> (24 - 8 * (i % 4)));
-    }
-}
-
-// signature = sha256(key + frame up to and including link_id and timestamp)[:6]
+// signature = sha256(key + frame up to and including link_id and timestamp)[:6]; the frame's
+// whole blocks are hashed where they are (only the first, behind the key, and the padded last
+// one are copied)
 static void signature(const uint8_t *key, const uint8_t *frame, size_t len, uint8_t *out) {
-    sha256_t s;
-    sha256_init(&s);
-    sha256_update(&s, key, 32);
-    sha256_update(&s, frame, len);
-    sha256_first6(&s, out);
+    uint32_t hs[8] = {0x6a09e667, 0xbb67ae85, 0x3c6ef372, 0xa54ff53a, 0x510e527f, 0x9b05688c,
+                      0x1f83d9ab, 0x5be0cd19};
+    uint8_t block[64];
+    uint64_t bits = (uint64_t)(32 + len) * 8;
+    size_t fill;
+    memcpy(block, key, 32);
+    if (len < 32) {
+        memcpy(block + 32, frame, len);
+        fill = 32 + len;
+    } else {
+        memcpy(block + 32, frame, 32);
+        sha256_block(hs, block);
+        frame += 32;
+        len -= 32;
+        for (; len >= 64; frame += 64, len -= 64) {
+            sha256_block(hs, frame);
+        }
+        memcpy(block, frame, len);
+        fill = len;
+    }
+    // the padding: 0x80, zeros to 56 bytes (into a second block if the first has no room for
+    // the length), the length in bits, big-endian
+    block[fill++] = 0x80;
+    if (fill > 56) {
+        memset(block + fill, 0, 64 - fill);
+        sha256_block(hs, block);
+        fill = 0;
+    }
+    memset(block + fill, 0, 56 - fill);
+    for (int i = 0; i < 8; ++i) {
+        block[56 + i] = (uint8_t)(bits >> (56 - 8 * i));
+    }
+    sha256_block(hs, block);
+    for (int i = 0; i < 6; ++i) {
+        out[i] = (uint8_t)(hs[i / 4] >> (24 - 8 * (i % 4)));
+    }
 }
 
 static uint64_t get48(const uint8_t *p) {
@@ -243,6 +289,7 @@ static double get_value(const uint8_t *p, int code) {
 
 // putf(buf, off, src, start, count, code): src[start:start+count] (array('d')) onto the wire
 static mp_obj_t tvmav_putf(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
     size_t blen, slen;
     uint8_t *b = bytes_of(args[0], &blen, MP_BUFFER_WRITE);
     size_t off = mp_obj_get_int(args[1]);
@@ -259,7 +306,9 @@ static mp_obj_t tvmav_putf(size_t n_args, const mp_obj_t *args) {
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_putf_obj, 6, 6, tvmav_putf);
 
-// getf(buf, off, dst, start, count, code): wire values into dst[start:start+count]
+// getf(buf, off, dst, start, count, code[, stride, times]) -> how many were not finite: wire
+// values into dst[start:start+count]; with `times`, that many groups of `count`, `stride` bytes
+// apart on the wire, one after the other in dst (a setpoint's q, qd, qdd in one call)
 static mp_obj_t tvmav_getf(size_t n_args, const mp_obj_t *args) {
     size_t blen, dlen;
     const uint8_t *b = bytes_of(args[0], &blen, MP_BUFFER_READ);
@@ -268,14 +317,23 @@ static mp_obj_t tvmav_getf(size_t n_args, const mp_obj_t *args) {
     size_t start = mp_obj_get_int(args[3]), count = mp_obj_get_int(args[4]);
     int code = mp_obj_get_int(args[5]);
     size_t size = wire_size(code);
-    need(dlen, start + count);
-    need(blen, off + count * size);
-    for (size_t i = 0; i < count; ++i) {
-        d[start + i] = get_value(b + off + i * size, code);
+    size_t stride = n_args > 6 ? (size_t)mp_obj_get_int(args[6]) : count * size;
+    size_t times = n_args > 7 ? (size_t)mp_obj_get_int(args[7]) : 1;
+    need(dlen, start + times * count);
+    if (times > 0) {
+        need(blen, off + (times - 1) * stride + count * size);
     }
-    return mp_const_none;
+    mp_int_t bad = 0;
+    for (size_t t = 0; t < times; ++t) {
+        for (size_t i = 0; i < count; ++i) {
+            double v = get_value(b + off + t * stride + i * size, code);
+            bad += !(v - v == 0);
+            d[start + t * count + i] = v;
+        }
+    }
+    return MP_OBJ_NEW_SMALL_INT(bad);
 }
-static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_getf_obj, 6, 6, tvmav_getf);
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_getf_obj, 6, 8, tvmav_getf);
 
 // put(buf, off, value, code[, mul]): one number (a small int or a float; times `mul`, a small
 // int, computed in 64 bits: e.g. a cycle count times its period in us) onto the wire
@@ -298,6 +356,7 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_put_obj, 4, 5, tvmav_put);
 
 // copy(dst, doff, src, soff, count): bytes from src[soff:] to dst[doff:] (no slice objects)
 static mp_obj_t tvmav_copy(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
     size_t dlen, slen;
     uint8_t *d = bytes_of(args[0], &dlen, MP_BUFFER_WRITE);
     size_t doff = mp_obj_get_int(args[1]);
@@ -360,6 +419,7 @@ static MP_DEFINE_CONST_FUN_OBJ_3(tvmav_find_obj, tvmav_find);
 
 // within(x, i, lo, hi) -> bool: x[i] finite and lo[i] <= x[i] <= hi[i]
 static mp_obj_t tvmav_within(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
     size_t xl, ll, hl;
     const double *x = doubles_of(args[0], &xl, MP_BUFFER_READ);
     size_t i = mp_obj_get_int(args[1]);
@@ -400,6 +460,7 @@ static uint8_t *state_of(mp_obj_t st_in) {
 // set_key(st, key, link_id, timestamp6): the secret key (32 bytes), this end's link id and its
 // first signing timestamp (6 bytes LE, 10 us units since 2015-01-01); clears the streams
 static mp_obj_t tvmav_set_key(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
     uint8_t *st = state_of(args[0]);
     size_t klen, tlen;
     const uint8_t *key = bytes_of(args[1], &klen, MP_BUFFER_READ);
@@ -416,20 +477,12 @@ static mp_obj_t tvmav_set_key(size_t n_args, const mp_obj_t *args) {
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_set_key_obj, 4, 4, tvmav_set_key);
 
-// finish(buf, off, plen, msgid, crc_extra, seq, sysid, compid, st) -> frame length: the frame
-// at buf[off]; its payload (buf[off+10:off+10+plen], written by the caller) trimmed of trailing zeros as MAVLink 2 does, the
-// header, the CRC and, with a key in `st`, the signature (the timestamp then advances by 1)
-static mp_obj_t tvmav_finish(size_t n_args, const mp_obj_t *args) {
-    size_t blen;
-    uint8_t *f = bytes_of(args[0], &blen, MP_BUFFER_WRITE);
-    size_t off = mp_obj_get_int(args[1]);
-    size_t plen = mp_obj_get_int(args[2]);
-    mp_int_t msgid = mp_obj_get_int(args[3]);
-    uint8_t extra = mp_obj_get_int(args[4]);
-    uint8_t *st = args[8] == mp_const_none ? NULL : state_of(args[8]);
+// the frame at f, its payload (f[10:10+plen]) written: trimmed of trailing zeros as MAVLink 2
+// does, the header, the CRC and, with a key in `st`, the signature (the timestamp then
+// advances by 1). The caller has checked the room: 10 + plen + 2 + 13 bytes. Its length.
+static size_t finish_frame(uint8_t *f, size_t plen, uint32_t msgid, uint8_t extra, uint8_t seq,
+                           uint8_t sysid, uint8_t compid, uint8_t *st) {
     int sign = st != NULL && st[ST_HAS_KEY];
-    need(blen, off + HEADER_LEN + plen + 2 + (sign ? SIG_LEN : 0));
-    f += off;
     while (plen > 1 && f[HEADER_LEN + plen - 1] == 0) {
         --plen;
     }
@@ -437,9 +490,9 @@ static mp_obj_t tvmav_finish(size_t n_args, const mp_obj_t *args) {
     f[1] = plen;
     f[2] = sign ? IFLAG_SIGNED : 0;
     f[3] = 0;
-    f[4] = mp_obj_get_int(args[5]);
-    f[5] = mp_obj_get_int(args[6]);
-    f[6] = mp_obj_get_int(args[7]);
+    f[4] = seq;
+    f[5] = sysid;
+    f[6] = compid;
     f[7] = msgid & 0xff;
     f[8] = (msgid >> 8) & 0xff;
     f[9] = (msgid >> 16) & 0xff;
@@ -454,9 +507,100 @@ static mp_obj_t tvmav_finish(size_t n_args, const mp_obj_t *args) {
         put48(st + ST_TS, get48(st + ST_TS) + 1);
         n += SIG_LEN;
     }
+    return n;
+}
+
+// finish(buf, off, plen, msgid, crc_extra, seq, sysid, compid, st) -> frame length: the frame
+// at buf[off], its payload (buf[off+10:off+10+plen]) written by the caller (finish_frame)
+static mp_obj_t tvmav_finish(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    size_t blen;
+    uint8_t *f = bytes_of(args[0], &blen, MP_BUFFER_WRITE);
+    size_t off = mp_obj_get_int(args[1]);
+    size_t plen = mp_obj_get_int(args[2]);
+    uint8_t *st = args[8] == mp_const_none ? NULL : state_of(args[8]);
+    need(255, plen);
+    need(blen, off + HEADER_LEN + plen + 2 + (st != NULL && st[ST_HAS_KEY] ? SIG_LEN : 0));
+    size_t n = finish_frame(f + off, plen, mp_obj_get_int(args[3]), mp_obj_get_int(args[4]),
+                            mp_obj_get_int(args[5]), mp_obj_get_int(args[6]),
+                            mp_obj_get_int(args[7]), st);
     return MP_OBJ_NEW_SMALL_INT(n);
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_finish_obj, 9, 9, tvmav_finish);
+
+// frame(buf, off, seq, st, layout, *values) -> frame length: one whole message at buf[off],
+// its payload packed from `values`, then framed and signed as finish does. `layout`
+// (tvude_mav.OUT_<MSG>, generated): msgid u24 LE, crc_extra, payload length, sysid, compid,
+// then per field in the message's declared order (pymavlink's argument order) its wire offset,
+// type code and count. A scalar field takes a small int or a float (count flag PRODUCT: two
+// small ints, multiplied in 64 bits: a cycle count times its period); an array field an
+// array('d') (converted to the wire type) or, for bytes, any bytes-like object, of at most
+// `count` items (the rest zero).
+static mp_obj_t tvmav_frame(size_t n_args, const mp_obj_t *args) {
+    size_t blen, llen;
+    uint8_t *f = bytes_of(args[0], &blen, MP_BUFFER_WRITE);
+    size_t off = mp_obj_get_int(args[1]);
+    uint8_t seq = mp_obj_get_int(args[2]);
+    uint8_t *st = args[3] == mp_const_none ? NULL : state_of(args[3]);
+    const uint8_t *lay = bytes_of(args[4], &llen, MP_BUFFER_READ);
+    if (llen < 7 || (llen - 7) % 3 != 0) {
+        mp_raise_ValueError(MP_ERROR_TEXT("layout"));
+    }
+    size_t plen = lay[4];
+    need(blen, off + HEADER_LEN + plen + 2 + SIG_LEN);
+    f += off;
+    uint8_t *pay = f + HEADER_LEN;
+    memset(pay, 0, plen);
+    size_t v = 5;   // the next value in args
+    for (size_t r = 7; r < llen; r += 3) {
+        size_t at = lay[r], count = lay[r + 2] & ~PRODUCT;
+        int code = lay[r + 1];
+        size_t size = wire_size(code);
+        need(plen, at + count * size);
+        need(n_args, v + ((lay[r + 2] & PRODUCT) ? 2 : 1));
+        mp_obj_t x = args[v++];
+        if (lay[r + 2] & PRODUCT) {
+            int64_t p = (int64_t)mp_obj_get_int(x) * mp_obj_get_int(args[v++]);
+            put_le(pay + at, (uint64_t)p, size);
+        } else if (count == 1) {
+            if (mp_obj_is_small_int(x) && code != 'f' && code != 'd') {
+                put_le(pay + at, (uint64_t)(int64_t)MP_OBJ_SMALL_INT_VALUE(x), size);
+            } else {
+                put_value(pay + at, mp_obj_get_float(x), code);
+            }
+        } else {
+            mp_buffer_info_t info;
+            mp_get_buffer_raise(x, &info, MP_BUFFER_READ);
+            if (info.typecode == 'd') {
+                size_t k = info.len / sizeof(double);
+                const double *src = (const double *)info.buf;
+                for (size_t i = 0; i < k && i < count; ++i) {
+                    put_value(pay + at + i * size, src[i], code);
+                }
+            } else if (size == 1) {
+                memcpy(pay + at, info.buf, info.len < count ? info.len : count);
+            } else {
+                mp_raise_TypeError(MP_ERROR_TEXT("array('d') or bytes expected"));
+            }
+        }
+    }
+    if (v != n_args) {
+        mp_raise_TypeError(MP_ERROR_TEXT("values do not match the layout"));
+    }
+    uint32_t msgid = lay[0] | ((uint32_t)lay[1] << 8) | ((uint32_t)lay[2] << 16);
+    return MP_OBJ_NEW_SMALL_INT(finish_frame(f, plen, msgid, lay[3], seq, lay[5], lay[6], st));
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_frame_obj, 5, 64, tvmav_frame);
+
+// the length of the MAVLink 2 frame at b[off], or 0 when the bytes there are not the start
+// of a whole one (avail <= the buffer's length)
+static size_t whole_frame(const uint8_t *b, size_t off, size_t avail) {
+    if (off + HEADER_LEN > avail || b[off] != 0xFD || (b[off + 2] & ~IFLAG_SIGNED) != 0) {
+        return 0;
+    }
+    size_t n = HEADER_LEN + b[off + 1] + 2 + ((b[off + 2] & IFLAG_SIGNED) ? SIG_LEN : 0);
+    return off + n <= avail ? n : 0;
+}
 
 // frame_len(buf, off, avail) -> the length of the MAVLink 2 frame at buf[off], or -1 when the
 // bytes there are not the start of a whole one
@@ -464,46 +608,33 @@ static mp_obj_t tvmav_frame_len(mp_obj_t buf_in, mp_obj_t off_in, mp_obj_t avail
     size_t blen;
     const uint8_t *b = bytes_of(buf_in, &blen, MP_BUFFER_READ);
     size_t off = mp_obj_get_int(off_in), avail = mp_obj_get_int(avail_in);
-    if (avail > blen || off + HEADER_LEN > avail || b[off] != 0xFD
-        || (b[off + 2] & ~IFLAG_SIGNED) != 0) {
-        return MP_OBJ_NEW_SMALL_INT(-1);
-    }
-    size_t n = HEADER_LEN + b[off + 1] + 2 + ((b[off + 2] & IFLAG_SIGNED) ? SIG_LEN : 0);
-    return MP_OBJ_NEW_SMALL_INT(off + n <= avail ? (mp_int_t)n : -1);
+    size_t n = avail <= blen ? whole_frame(b, off, avail) : 0;
+    return MP_OBJ_NEW_SMALL_INT(n ? (mp_int_t)n : -1);
 }
 static MP_DEFINE_CONST_FUN_OBJ_3(tvmav_frame_len_obj, tvmav_frame_len);
 
-// accept(st, buf, off, crc_extra) -> OK_SIGNED, OK_UNSIGNED, BAD_CRC, BAD_SIGNATURE, REPLAY or
-// NO_KEY, for the whole frame at buf[off] (frame_len said so). A good signature whose
-// timestamp is newer than the last of its (sysid, compid, link_id) stream is OK_SIGNED; the
-// stream's timestamp and this end's own (never behind what it has accepted) advance then.
-static mp_obj_t tvmav_accept(size_t n_args, const mp_obj_t *args) {
-    uint8_t *st = state_of(args[0]);
-    size_t blen;
-    const uint8_t *f = bytes_of(args[1], &blen, MP_BUFFER_READ);
-    size_t off = mp_obj_get_int(args[2]);
-    uint8_t extra = mp_obj_get_int(args[3]);
-    need(blen, off + HEADER_LEN);
-    f += off;
+// the verdict on the whole frame at f: OK_SIGNED, OK_UNSIGNED, BAD_CRC, BAD_SIGNATURE, REPLAY or
+// NO_KEY. A good signature whose timestamp is newer than the last of its (sysid, compid,
+// link_id) stream is OK_SIGNED; the stream's timestamp and this end's own (never behind what it
+// has accepted) advance then.
+static int verify(uint8_t *st, const uint8_t *f, uint8_t extra) {
     size_t plen = f[1];
-    int signed_ = f[2] & IFLAG_SIGNED;
-    need(blen, off + HEADER_LEN + plen + 2 + (signed_ ? SIG_LEN : 0));
     uint16_t crc = frame_crc(f, plen, extra);
     const uint8_t *c = f + HEADER_LEN + plen;
     if (c[0] != (crc & 0xff) || c[1] != (crc >> 8)) {
-        return MP_OBJ_NEW_SMALL_INT(BAD_CRC);
+        return BAD_CRC;
     }
-    if (!signed_) {
-        return MP_OBJ_NEW_SMALL_INT(OK_UNSIGNED);
+    if (!(f[2] & IFLAG_SIGNED)) {
+        return OK_UNSIGNED;
     }
     if (!st[ST_HAS_KEY]) {
-        return MP_OBJ_NEW_SMALL_INT(NO_KEY);
+        return NO_KEY;
     }
     const uint8_t *sig = c + 2;   // link_id, timestamp[6], signature[6]
     uint8_t mine[6];
     signature(st + ST_KEY, f, HEADER_LEN + plen + 2 + 7, mine);
     if (memcmp(mine, sig + 7, 6) != 0) {
-        return MP_OBJ_NEW_SMALL_INT(BAD_SIGNATURE);
+        return BAD_SIGNATURE;
     }
     uint64_t ts = get48(sig + 1);
     uint8_t *slot = NULL, *oldest = NULL;
@@ -518,7 +649,7 @@ static mp_obj_t tvmav_accept(size_t n_args, const mp_obj_t *args) {
         }
     }
     if (slot != NULL && ts <= get48(slot + 4)) {
-        return MP_OBJ_NEW_SMALL_INT(REPLAY);
+        return REPLAY;
     }
     if (slot == NULL) {   // a new stream (or the table full: the stalest one is forgotten)
         slot = oldest;
@@ -531,9 +662,98 @@ static mp_obj_t tvmav_accept(size_t n_args, const mp_obj_t *args) {
     if (ts > get48(st + ST_TS)) {
         put48(st + ST_TS, ts);
     }
-    return MP_OBJ_NEW_SMALL_INT(OK_SIGNED);
+    return OK_SIGNED;
+}
+
+// accept(st, buf, off, crc_extra) -> the verdict (verify) on the whole frame at buf[off]
+// (frame_len said so)
+static mp_obj_t tvmav_accept(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    uint8_t *st = state_of(args[0]);
+    size_t blen;
+    const uint8_t *f = bytes_of(args[1], &blen, MP_BUFFER_READ);
+    size_t off = mp_obj_get_int(args[2]);
+    uint8_t extra = mp_obj_get_int(args[3]);
+    need(blen, off + HEADER_LEN);
+    need(blen, off + HEADER_LEN + f[off + 1] + 2 + ((f[off + 2] & IFLAG_SIGNED) ? SIG_LEN : 0));
+    return MP_OBJ_NEW_SMALL_INT(verify(st, f + off, extra));
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_accept_obj, 4, 4, tvmav_accept);
+
+// take(st, buf, off, avail, pay, table) -> (size << 8) | code: the frame at buf[off] read in
+// one call. `table`: the kind for a frame that is not for this end, this end's system id,
+// then per message read 7 bytes: msgid u24 LE, crc_extra, kind (1..15), signed only (0/1),
+// the offset of its target_system (0xFF: none). Code: the message's kind, when the frame is
+// whole, of a known message, its CRC good, signed (with a good signature, not replayed) if it
+// must be, and for this end (target 0 or ours): its payload then in `pay`, zero-extended to
+// pay's length (MAVLink 2 trims trailing zeros); the not-for-us kind for an unknown message
+// (not checked) or another target; else (verdict << 4), the verdict BAD_CRC, BAD_SIGNATURE,
+// NO_KEY, REPLAY, UNSIGNED (a signed-only message without a signature) or NOT_FRAME (no whole
+// MAVLink 2 frame here: size is then the rest, avail - off).
+static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    uint8_t *st = state_of(args[0]);
+    size_t blen, plen_max, tlen;
+    const uint8_t *b = bytes_of(args[1], &blen, MP_BUFFER_READ);
+    size_t off = mp_obj_get_int(args[2]), avail = mp_obj_get_int(args[3]);
+    uint8_t *pay = bytes_of(args[4], &plen_max, MP_BUFFER_WRITE);
+    const uint8_t *tab = bytes_of(args[5], &tlen, MP_BUFFER_READ);
+    need(tlen, 2);
+    size_t size = avail <= blen ? whole_frame(b, off, avail) : 0;
+    if (size == 0) {
+        size = avail > off ? avail - off : 0;
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | (NOT_FRAME << 4));
+    }
+    const uint8_t *f = b + off;
+    uint32_t msgid = f[7] | ((uint32_t)f[8] << 8) | ((uint32_t)f[9] << 16);
+    const uint8_t *m = NULL;
+    for (size_t r = 2; r + 7 <= tlen; r += 7) {
+        if ((tab[r] | ((uint32_t)tab[r + 1] << 8) | ((uint32_t)tab[r + 2] << 16)) == msgid) {
+            m = tab + r;
+            break;
+        }
+    }
+    if (m == NULL) {
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | tab[0]);
+    }
+    int verdict = verify(st, f, m[3]);
+    if (verdict != OK_SIGNED && verdict != OK_UNSIGNED) {
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | (verdict << 4));
+    }
+    size_t plen = f[1] < plen_max ? f[1] : plen_max;
+    memcpy(pay, f + HEADER_LEN, plen);
+    memset(pay + plen, 0, plen_max - plen);
+    if (m[5] && verdict != OK_SIGNED) {
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | (UNSIGNED << 4));
+    }
+    if (m[6] != 0xFF && m[6] < plen_max && pay[m[6]] != 0 && pay[m[6]] != tab[1]) {
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | tab[0]);
+    }
+    return MP_OBJ_NEW_SMALL_INT((size << 8) | (m[4] & 0x0F));
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_take_obj, 6, 6, tvmav_take);
+
+// seek(buf, off, avail, msgid) -> the offset of the first whole frame of message `msgid` at or
+// after buf[off] (the frames of one datagram, back to back), or -1
+static mp_obj_t tvmav_seek(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    size_t blen;
+    const uint8_t *b = bytes_of(args[0], &blen, MP_BUFFER_READ);
+    size_t off = mp_obj_get_int(args[1]), avail = mp_obj_get_int(args[2]);
+    uint32_t msgid = mp_obj_get_int(args[3]);
+    if (avail > blen) {
+        return MP_OBJ_NEW_SMALL_INT(-1);
+    }
+    size_t n;
+    while ((n = whole_frame(b, off, avail)) != 0) {
+        if ((b[off + 7] | ((uint32_t)b[off + 8] << 8) | ((uint32_t)b[off + 9] << 16)) == msgid) {
+            return MP_OBJ_NEW_SMALL_INT(off);
+        }
+        off += n;
+    }
+    return MP_OBJ_NEW_SMALL_INT(-1);
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_seek_obj, 4, 4, tvmav_seek);
 
 // send_n(sock, buf, n): buf[0:n] as one datagram (a memoryview slice would allocate)
 static mp_obj_t tvmav_send_n(mp_obj_t sock_in, mp_obj_t buf_in, mp_obj_t n_in) {
@@ -565,6 +785,9 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_finish), MP_ROM_PTR(&tvmav_finish_obj) },
     { MP_ROM_QSTR(MP_QSTR_frame_len), MP_ROM_PTR(&tvmav_frame_len_obj) },
     { MP_ROM_QSTR(MP_QSTR_accept), MP_ROM_PTR(&tvmav_accept_obj) },
+    { MP_ROM_QSTR(MP_QSTR_take), MP_ROM_PTR(&tvmav_take_obj) },
+    { MP_ROM_QSTR(MP_QSTR_frame), MP_ROM_PTR(&tvmav_frame_obj) },
+    { MP_ROM_QSTR(MP_QSTR_seek), MP_ROM_PTR(&tvmav_seek_obj) },
     { MP_ROM_QSTR(MP_QSTR_send_n), MP_ROM_PTR(&tvmav_send_n_obj) },
     { MP_ROM_QSTR(MP_QSTR_STATE_LEN), MP_ROM_INT(STATE_LEN) },
     { MP_ROM_QSTR(MP_QSTR_OK_SIGNED), MP_ROM_INT(OK_SIGNED) },
@@ -573,6 +796,9 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_BAD_SIGNATURE), MP_ROM_INT(BAD_SIGNATURE) },
     { MP_ROM_QSTR(MP_QSTR_REPLAY), MP_ROM_INT(REPLAY) },
     { MP_ROM_QSTR(MP_QSTR_NO_KEY), MP_ROM_INT(NO_KEY) },
+    { MP_ROM_QSTR(MP_QSTR_NOT_FRAME), MP_ROM_INT(NOT_FRAME) },
+    { MP_ROM_QSTR(MP_QSTR_UNSIGNED), MP_ROM_INT(UNSIGNED) },
+    { MP_ROM_QSTR(MP_QSTR_PRODUCT), MP_ROM_INT(PRODUCT) },
 };
 static MP_DEFINE_CONST_DICT(tvmav_module_globals, tvmav_module_globals_table);
 

@@ -78,7 +78,7 @@ def part(name, f):
     micropython.heap_unlock()
     print('PART', name, time.ticks_diff(b, a) - time.ticks_diff(e, b), R)
 def drain():
-    hw.link_step = 0
+    hw.link_step = hw_sim.DUE_SETPOINT
     app.queued = 0
     app._drain_link()
 def supervise():

@@ -150,6 +150,8 @@ class App:
         self.slot_q = tuple(rv[i * 3 * n:i * 3 * n + n] for i in range(FIFO))
         self.slot_seq = [0] * FIFO
         self.slot_len = 3 * n
+        self.q_min = prm.Q_MIN           # the joint limits, looked up once
+        self.q_max = prm.Q_MAX
         self.head = 0
         self.queued = 0
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
@@ -188,10 +190,24 @@ class App:
         hw = self.hw
         while True:
             kind = link.next(hw)
-            if kind == NONE:
+            if kind == SETPOINT:         # (the one of every cycle, first and inline)
+                q = self.queued
+                if q >= FIFO:
+                    link.bad += 1        # the host is too far ahead: this one is dropped
+                    self.events |= EV_BAD_LINK
+                    continue
+                # into the FIFO: q, qd, qdd converted in one call that counts what is not
+                # finite (a FAULT); the sequence number kept to 30 bits (SEQ_MASK)
+                i = (self.head + q) % FIFO
+                pay = link.pay
+                if tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, i * self.slot_len, self.n,
+                              C_D, SP_STRIDE, 3):
+                    self._fault(R_NONFINITE)
+                    continue
+                self.slot_seq[i] = tvmav.get(pay, ARM_SETPOINT_SEQ, C_I)
+                self.queued = q + 1
+            elif kind == NONE:
                 return
-            if kind == SETPOINT:
-                self._push_setpoint(link)
             elif kind == HEARTBEAT:
                 if self.host_age >= HOST_LOST_CYCLES:
                     self._heartbeat()    # a host (back) on the link: it need not wait 1 s
@@ -212,34 +228,20 @@ class App:
             elif kind == BAD:
                 self.events |= EV_BAD_LINK
 
-    def _push_setpoint(self, link):
-        """The setpoint in link.pay into the FIFO: q, qd, qdd converted in one call, which
-        counts what is not finite (a FAULT)."""
-        if self.queued >= FIFO:
-            link.bad += 1                # the host is too far ahead: this one is dropped
-            self.events |= EV_BAD_LINK
-            return
-        i = (self.head + self.queued) % FIFO
-        pay = link.pay
-        if tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, i * self.slot_len, self.n, C_D,
-                      SP_STRIDE, 3):
-            self._fault(R_NONFINITE)
-            return
-        self.slot_seq[i] = tvmav.get(pay, ARM_SETPOINT_SEQ, C_I)   # kept to 30 bits (SEQ_MASK)
-        self.queued += 1
-
     def _take_setpoint(self):
         """One setpoint a cycle from the FIFO (in every state: HOLD drains it unused)."""
-        if not self.queued:
+        q = self.queued
+        if not q:
             return
         i = self.head
-        if self.state == TRACKING or self.state == ARMED:
-            if tvmav.outside(self.slot_q[i], prm.Q_MIN, prm.Q_MAX) >= 0:
-                self._hold(R_LIMIT)      # a setpoint beyond a joint limit is not applied
+        s = self.state
+        if (s == TRACKING or s == ARMED) and tvmav.outside(self.slot_q[i], self.q_min,
+                                                           self.q_max) >= 0:
+            self._hold(R_LIMIT)          # a setpoint beyond a joint limit is not applied
         self.sp[:] = self.slots[i]
         self.seq = self.slot_seq[i]
         self.head = (i + 1) % FIFO
-        self.queued -= 1
+        self.queued = q - 1
         self.sp_age = 0
         self.have_setpoint = True
 

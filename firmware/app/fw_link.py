@@ -80,7 +80,8 @@ BAD_CRC = tvmav.BAD_CRC
 OK_SIGNED = tvmav.OK_SIGNED
 OK_UNSIGNED = tvmav.OK_UNSIGNED
 REPLAY = tvmav.REPLAY
-NOT_FRAME = tvmav.NOT_FRAME
+BAD_SIGNATURE = tvmav.BAD_SIGNATURE
+NO_KEY = tvmav.NO_KEY
 UNSIGNED = tvmav.UNSIGNED
 
 NONE = const(0)
@@ -110,29 +111,32 @@ NO_TARGET = const(0xFF)
 NO_FAULTS = b""
 
 
-def _reads(msgid, crc, kind, signed_only, target):
+def _reads(msgid, crc, kind, signed_only, target, check=NO_TARGET, value=0):
     """One entry of the table tvmav.take reads frames by."""
-    return bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16, crc, kind, signed_only, target))
+    return bytes((msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16, crc, kind, signed_only, target,
+                  check, value))
 
 
-# what a frame in is: the kind of a frame not for us, our system id, then per message read its
-# kind, whether it must be signed (the messages that change state), its target_system's offset;
-# the messages the firmware only sends are checked (CRC, signature) and are OTHER
-READS = (bytes((OTHER, FW_SYSID))
-         + _reads(ID_ARM_SETPOINT, CRC_ARM_SETPOINT, SETPOINT, 1, NO_TARGET)
-         + _reads(ID_HEARTBEAT, CRC_HEARTBEAT, HEARTBEAT, 0, NO_TARGET)
-         + _reads(ID_COMMAND_LONG, CRC_COMMAND_LONG, COMMAND, 1, COMMAND_LONG_TARGET_SYSTEM)
-         + _reads(ID_PARAM_SET, CRC_PARAM_SET, PARAM_SET, 1, PARAM_SET_TARGET_SYSTEM)
-         + _reads(ID_PARAM_REQUEST_READ, CRC_PARAM_REQUEST_READ, PARAM_READ, 0,
-                  PARAM_REQUEST_READ_TARGET_SYSTEM)
-         + _reads(ID_PARAM_REQUEST_LIST, CRC_PARAM_REQUEST_LIST, PARAM_LIST, 0,
-                  PARAM_REQUEST_LIST_TARGET_SYSTEM)
-         + _reads(ID_COMMAND_ACK, CRC_COMMAND_ACK, OTHER, 0, NO_TARGET)
-         + _reads(ID_PARAM_VALUE, CRC_PARAM_VALUE, OTHER, 0, NO_TARGET)
-         + _reads(ID_STATUSTEXT, CRC_STATUSTEXT, OTHER, 0, NO_TARGET)
-         + _reads(ID_ARM_JOINT_STATE, CRC_ARM_JOINT_STATE, OTHER, 0, NO_TARGET)
-         + _reads(ID_ARM_ESTIMATE, CRC_ARM_ESTIMATE, OTHER, 0, NO_TARGET)
-         + _reads(ID_ARM_STATUS, CRC_ARM_STATUS, OTHER, 0, NO_TARGET))
+def _read_table(n):
+    """What a frame in is: the kind of a frame not for us, our system id, then per message
+    read its kind, whether it must be signed (the messages that change state), its
+    target_system's offset, and a byte it must hold (a setpoint's joint count: n); the
+    messages the firmware only sends are checked (CRC, signature) and are OTHER."""
+    return (bytes((OTHER, FW_SYSID))
+            + _reads(ID_ARM_SETPOINT, CRC_ARM_SETPOINT, SETPOINT, 1, NO_TARGET, ARM_SETPOINT_N, n)
+            + _reads(ID_HEARTBEAT, CRC_HEARTBEAT, HEARTBEAT, 0, NO_TARGET)
+            + _reads(ID_COMMAND_LONG, CRC_COMMAND_LONG, COMMAND, 1, COMMAND_LONG_TARGET_SYSTEM)
+            + _reads(ID_PARAM_SET, CRC_PARAM_SET, PARAM_SET, 1, PARAM_SET_TARGET_SYSTEM)
+            + _reads(ID_PARAM_REQUEST_READ, CRC_PARAM_REQUEST_READ, PARAM_READ, 0,
+                     PARAM_REQUEST_READ_TARGET_SYSTEM)
+            + _reads(ID_PARAM_REQUEST_LIST, CRC_PARAM_REQUEST_LIST, PARAM_LIST, 0,
+                     PARAM_REQUEST_LIST_TARGET_SYSTEM)
+            + _reads(ID_COMMAND_ACK, CRC_COMMAND_ACK, OTHER, 0, NO_TARGET)
+            + _reads(ID_PARAM_VALUE, CRC_PARAM_VALUE, OTHER, 0, NO_TARGET)
+            + _reads(ID_STATUSTEXT, CRC_STATUSTEXT, OTHER, 0, NO_TARGET)
+            + _reads(ID_ARM_JOINT_STATE, CRC_ARM_JOINT_STATE, OTHER, 0, NO_TARGET)
+            + _reads(ID_ARM_ESTIMATE, CRC_ARM_ESTIMATE, OTHER, 0, NO_TARGET)
+            + _reads(ID_ARM_STATUS, CRC_ARM_STATUS, OTHER, 0, NO_TARGET))
 
 
 def _times(layout, offset):
@@ -160,6 +164,7 @@ class Link:
         self.rx_n = 0       # bytes of the datagram in rx
         self.rx_at = 0      # where its next frame starts
         self.pay = bytearray(PAY_LEN)   # the payload of the frame `next` returned
+        self.reads = _read_table(n)
         self.sysid = 0      # its sender
         self.compid = 0
         self.tx = bytearray(TX_LEN)
@@ -190,14 +195,11 @@ class Link:
                 self.rx_n = 0
                 self.bad += 1
                 return BAD
-        r = tvmav.take(self.st, self.rx, at, self.rx_n, self.pay, READS)
+        r = tvmav.take(self.st, self.rx, at, self.rx_n, self.pay, self.reads)
         self.rx_at = at + (r >> 8)
         kind = r & 0xFF
-        if kind == SETPOINT:
-            if self.pay[ARM_SETPOINT_N] == self.n:
-                return SETPOINT
-            self.bad += 1
-            return BAD
+        if kind == SETPOINT:             # the one of every cycle: nothing more to do here
+            return SETPOINT
         if kind < 16:
             if kind != OTHER:
                 self.sysid = self.rx[at + 5]
@@ -208,10 +210,10 @@ class Link:
             self.rejected_replay += 1
         elif verdict == UNSIGNED:
             self.rejected_unsigned += 1
-        elif verdict == BAD_CRC or verdict == NOT_FRAME:   # NOT_FRAME: the rest is dropped
-            self.bad += 1
-        else:                            # BAD_SIGNATURE, or signed while no key is set
+        elif verdict == BAD_SIGNATURE or verdict == NO_KEY:   # NO_KEY: signed, and no key set
             self.rejected_signature += 1
+        else:                            # BAD_CRC, MISMATCH (a setpoint not of n joints), or
+            self.bad += 1                # NOT_FRAME (not MAVLink 2: the rest is dropped)
         return BAD
 
     def setpoint_seq(self):
@@ -277,7 +279,8 @@ class Link:
         """ARM_JOINT_STATE, ARM_ESTIMATE and ARM_STATUS of cycle k: one tvmav.frame each
         (the values in the messages' declared order, pymavlink's)."""
         n = self.n
-        self._room(3)
+        if self.tx_n + 3 * FRAME_MAX > TX_LEN:
+            self.flush(self.hw)          # the queue is full: this datagram leaves now
         b = self.tx
         st = self.st
         s0 = self.seq

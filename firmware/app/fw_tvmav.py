@@ -19,6 +19,7 @@ REPLAY = 4
 NO_KEY = 5
 NOT_FRAME = 6
 UNSIGNED = 7
+MISMATCH = 8
 PRODUCT = 0x80
 _HEADER = 10
 _STREAMS = 8
@@ -201,7 +202,7 @@ def take(st, buf, off, avail, pay, table):
     if size < 0:
         return (max(avail - off, 0) << 8) | (NOT_FRAME << 4)
     msgid = buf[off + 7] | (buf[off + 8] << 8) | (buf[off + 9] << 16)
-    for r in range(2, len(table) - 6, 7):
+    for r in range(2, len(table) - 8, 9):
         if table[r] | (table[r + 1] << 8) | (table[r + 2] << 16) == msgid:
             break
     else:
@@ -218,6 +219,9 @@ def take(st, buf, off, avail, pay, table):
     target = table[r + 6]
     if target != 0xFF and target < len(pay) and pay[target] not in (0, table[1]):
         return (size << 8) | table[0]
+    check = table[r + 7]
+    if check != 0xFF and (check >= len(pay) or pay[check] != table[r + 8]):
+        return (size << 8) | (MISMATCH << 4)
     return (size << 8) | (table[r + 4] & 0x0F)
 
 

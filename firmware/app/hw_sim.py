@@ -21,9 +21,13 @@ the frame).
 
 import tvmav
 from fw_drives import REC, put_record
+from micropython import const
 from tvude_mav import ARM_STATUS_REASON, ARM_STATUS_STATE, ID_ARM_STATUS, crc_extra
 
 TAIL = 12            # a signed frame's timestamp (6) and signature (6)
+DUE_NONE = const(0)  # link_step: nothing more this tick,
+DUE_SETPOINT = const(1)  # the tick's setpoint,
+DUE_COMMAND = const(2)  # a command first, then the setpoint
 FRAME_MAX = 280
 
 
@@ -68,7 +72,9 @@ class Hardware:
         self.last_data = bytearray(64)
         self.states = bytearray(cycles)    # the telemetry's state byte, per cycle
         self.reasons = bytearray(cycles)   # and the low byte of its reason
-        self.link_step = 0                 # this tick: 0 a command due, 1 the setpoint, 2 none
+        self.cycles = cycles
+        self.tail_at = self.sp_len - TAIL
+        self.link_step = DUE_NONE          # what link_recv hands over next in this tick
 
     def _sign(self, f):
         """The frame in f signed by the host (unsigned without a key), in place: its length."""
@@ -79,11 +85,12 @@ class Hardware:
         return self.sp_count - self.sp_next
 
     def wait_tick(self, drives):
-        self.k += 1
-        if self.k >= len(self.states):
+        k = self.k + 1
+        self.k = k
+        if k >= self.cycles:
             return -1
         self.tick_us += 1000
-        self.link_step = 0
+        self.link_step = DUE_COMMAND if k in self.commands else DUE_SETPOINT
         drives.on_frames(self.rx, self.n_frames)
         return 0
 
@@ -92,27 +99,24 @@ class Hardware:
 
     def link_recv(self, buf):
         s = self.link_step
-        if s == 0:
-            self.link_step = 1
-            cmd = self.commands.get(self.k)
-            if cmd is not None:
-                n = len(cmd)
-                tvmav.copy(buf, 0, cmd, 0, n)
-                self.primed = None
-                return n
-            s = 1
-        if s == 1:
-            self.link_step = 2
+        if s == DUE_SETPOINT:
+            self.link_step = DUE_NONE
             i = self.sp_next
             if i >= self.sp_count:
                 return 0
             self.sp_next = i + 1
-            n = self.sp_len
             if self.primed is not buf:
-                tvmav.copy(buf, 0, self.setpoint, 0, n)
+                tvmav.copy(buf, 0, self.setpoint, 0, self.sp_len)
                 self.primed = buf
             if self.tails is not None:
-                tvmav.copy(buf, n - TAIL, self.tails, TAIL * i, TAIL)
+                tvmav.copy(buf, self.tail_at, self.tails, TAIL * i, TAIL)
+            return self.sp_len
+        if s == DUE_COMMAND:
+            self.link_step = DUE_SETPOINT
+            cmd = self.commands[self.k]
+            n = len(cmd)
+            tvmav.copy(buf, 0, cmd, 0, n)
+            self.primed = None
             return n
         return 0
 

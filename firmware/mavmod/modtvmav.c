@@ -19,6 +19,16 @@
 #include "py/runtime.h"
 #include "py/stream.h"
 
+// the firmware is built -Os; this module is the link's hot path (a frame's CRC and hash, the
+// telemetry's conversions), -O2 here: fewer instructions for ~4 KiB more code
+#pragma GCC optimize("O2")
+
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#define WIRE_IS_NATIVE 1   // MAVLink is little-endian: numbers are copied as they are
+#else
+#define WIRE_IS_NATIVE 0
+#endif
+
 #define HEADER_LEN 10
 #define SIG_LEN 13
 #define IFLAG_SIGNED 0x01
@@ -34,7 +44,8 @@
 #define STATE_LEN (ST_STREAMS + STREAMS * STREAM_LEN)
 
 enum { OK_SIGNED = 0, OK_UNSIGNED = 1, BAD_CRC = 2, BAD_SIGNATURE = 3, REPLAY = 4, NO_KEY = 5,
-       NOT_FRAME = 6, UNSIGNED = 7 };
+       NOT_FRAME = 6, UNSIGNED = 7, MISMATCH = 8 };
+#define READ_LEN 9     // an entry of take's table
 #define PRODUCT 0x80   // a layout record's count flag: the field is the product of two values
 
 // --- X.25 CRC (MAVLink's crc_accumulate), a table a byte --------------------------------------
@@ -71,8 +82,7 @@ static const uint16_t CRC_TABLE[256] = {
 
 #define CRC_STEP(crc, byte) (((crc) >> 8) ^ CRC_TABLE[((crc) ^ (byte)) & 0xff])
 
-__attribute__((optimize("O2"))) static uint32_t crc_bytes(uint32_t crc, const uint8_t *p,
-                                                         size_t n) {
+static uint32_t crc_bytes(uint32_t crc, const uint8_t *p, size_t n) {
     const uint8_t *end = p + n;
     for (; end - p >= 4; p += 4) {
         crc = CRC_STEP(crc, p[0]);
@@ -129,9 +139,9 @@ static uint32_t load_be32(const uint8_t *p) {
 }
 
 // the hash of every signed frame is the link's hot spot (5 blocks a setpoint): the rounds
-// unrolled (GCC then keeps the working variables in registers: ~2 300 M7 instructions a block
-// instead of ~3 400 as a loop), built -O2 where the firmware is -Os
-__attribute__((optimize("O2"))) static void sha256_block(uint32_t *hs, const uint8_t *p) {
+// unrolled (GCC then keeps the working variables in registers: ~2 350 M7 instructions a block
+// instead of ~3 400 as a loop)
+static void sha256_block(uint32_t *hs, const uint8_t *p) {
     uint32_t w[64];
     for (int i = 0; i < 16; ++i) {
         w[i] = load_be32(p + 4 * i);
@@ -249,13 +259,19 @@ static uint64_t get_le(const uint8_t *p, size_t size) {
 }
 
 static void put_value(uint8_t *p, double x, int code) {
-    size_t size = wire_size(code);
     if (code == 'f') {
         float f = (float)x;
         uint32_t u;
         memcpy(&u, &f, 4);
-        put_le(p, u, 4);
-    } else if (code == 'd') {
+        if (WIRE_IS_NATIVE) {
+            memcpy(p, &u, 4);
+        } else {
+            put_le(p, u, 4);
+        }
+        return;
+    }
+    size_t size = wire_size(code);
+    if (code == 'd') {
         uint64_t u;
         memcpy(&u, &x, 8);
         put_le(p, u, 8);
@@ -267,6 +283,11 @@ static void put_value(uint8_t *p, double x, int code) {
 }
 
 static double get_value(const uint8_t *p, int code) {
+    if (code == 'd' && WIRE_IS_NATIVE) {
+        double d;
+        memcpy(&d, p, 8);
+        return d;
+    }
     size_t size = wire_size(code);
     uint64_t u = get_le(p, size);
     if (code == 'f') {
@@ -682,14 +703,16 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_accept_obj, 4, 4, tvmav_accept)
 
 // take(st, buf, off, avail, pay, table) -> (size << 8) | code: the frame at buf[off] read in
 // one call. `table`: the kind for a frame that is not for this end, this end's system id,
-// then per message read 7 bytes: msgid u24 LE, crc_extra, kind (1..15), signed only (0/1),
-// the offset of its target_system (0xFF: none). Code: the message's kind, when the frame is
+// then per message read 9 bytes: msgid u24 LE, crc_extra, kind (1..15), signed only (0/1),
+// the offset of its target_system (0xFF: none), the offset of a byte that must hold the next
+// value (0xFF: none; a setpoint's joint count). Code: the message's kind, when the frame is
 // whole, of a known message, its CRC good, signed (with a good signature, not replayed) if it
-// must be, and for this end (target 0 or ours): its payload then in `pay`, zero-extended to
-// pay's length (MAVLink 2 trims trailing zeros); the not-for-us kind for an unknown message
-// (not checked) or another target; else (verdict << 4), the verdict BAD_CRC, BAD_SIGNATURE,
-// NO_KEY, REPLAY, UNSIGNED (a signed-only message without a signature) or NOT_FRAME (no whole
-// MAVLink 2 frame here: size is then the rest, avail - off).
+// must be, for this end (target 0 or ours) and its check byte right: its payload then in
+// `pay`, zero-extended to pay's length (MAVLink 2 trims trailing zeros); the not-for-us kind
+// for an unknown message (not checked) or another target; else (verdict << 4), the verdict
+// BAD_CRC, BAD_SIGNATURE, NO_KEY, REPLAY, UNSIGNED (a signed-only message without a
+// signature), MISMATCH (the check byte) or NOT_FRAME (no whole MAVLink 2 frame here: size is
+// then the rest, avail - off).
 static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
     (void)n_args;
     uint8_t *st = state_of(args[0]);
@@ -707,7 +730,7 @@ static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
     const uint8_t *f = b + off;
     uint32_t msgid = f[7] | ((uint32_t)f[8] << 8) | ((uint32_t)f[9] << 16);
     const uint8_t *m = NULL;
-    for (size_t r = 2; r + 7 <= tlen; r += 7) {
+    for (size_t r = 2; r + READ_LEN <= tlen; r += READ_LEN) {
         if ((tab[r] | ((uint32_t)tab[r + 1] << 8) | ((uint32_t)tab[r + 2] << 16)) == msgid) {
             m = tab + r;
             break;
@@ -728,6 +751,9 @@ static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
     }
     if (m[6] != 0xFF && m[6] < plen_max && pay[m[6]] != 0 && pay[m[6]] != tab[1]) {
         return MP_OBJ_NEW_SMALL_INT((size << 8) | tab[0]);
+    }
+    if (m[7] != 0xFF && (m[7] >= plen_max || pay[m[7]] != m[8])) {
+        return MP_OBJ_NEW_SMALL_INT((size << 8) | (MISMATCH << 4));
     }
     return MP_OBJ_NEW_SMALL_INT((size << 8) | (m[4] & 0x0F));
 }
@@ -798,6 +824,7 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_NO_KEY), MP_ROM_INT(NO_KEY) },
     { MP_ROM_QSTR(MP_QSTR_NOT_FRAME), MP_ROM_INT(NOT_FRAME) },
     { MP_ROM_QSTR(MP_QSTR_UNSIGNED), MP_ROM_INT(UNSIGNED) },
+    { MP_ROM_QSTR(MP_QSTR_MISMATCH), MP_ROM_INT(MISMATCH) },
     { MP_ROM_QSTR(MP_QSTR_PRODUCT), MP_ROM_INT(PRODUCT) },
 };
 static MP_DEFINE_CONST_DICT(tvmav_module_globals, tvmav_module_globals_table);

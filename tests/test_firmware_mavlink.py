@@ -92,7 +92,9 @@ def expected_sent() -> bytes:
 
 def incoming() -> tuple[list[bytes], list[float]]:
     """Host frames: a signed setpoint and command, an unsigned command, a forged one, the
-    setpoint replayed, an unsigned HEARTBEAT (allowed)."""
+    setpoint replayed, an unsigned HEARTBEAT (allowed); then a signed setpoint of 5 joints
+    (the firmware has 6), a signed command for another system, and a datagram that is not
+    MAVLink 2."""
     m = mav.dialect()
     host = mav.encoder(KEY, timestamp=TS + 1000)
     q = [0.5 - 0.1 * j for j in range(N)]
@@ -101,9 +103,14 @@ def incoming() -> tuple[list[bytes], list[float]]:
     sp = _pack(host, m.MAVLink_arm_setpoint_message(5000, 5, N, q + pad, values[N:2 * N] + pad,
                                                     values[2 * N:] + pad))
     cmd = m.MAVLink_command_long_message(1, 1, 53750, 0, 2.0, 0, 0, 0, 0, 0, 0)
+    five = m.MAVLink_arm_setpoint_message(5001, 6, N - 1, q[:-1] + pad + [0.0], [0.0] * 9,
+                                          [0.0] * 9)
+    elsewhere = m.MAVLink_command_long_message(7, 1, 53750, 0, 2.0, 0, 0, 0, 0, 0, 0)
+    # packed in the order sent: the host's signing timestamps ascend
     frames = [sp, _pack(host, cmd), _pack(mav.encoder(None), cmd),
               _pack(mav.encoder(bytes(32)), cmd), sp,
-              _pack(mav.encoder(None), m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))]
+              _pack(mav.encoder(None), m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)),
+              _pack(host, five), _pack(host, elsewhere), b"\xfe\x09\x00garbage"]
     return frames, values
 
 
@@ -118,9 +125,11 @@ def _check(out: str, values) -> None:
     seq, got = lines["SETPOINT"].split()
     assert int(seq) == 5 and bytes.fromhex(got) == struct.pack(f"<{len(values)}d", *values)
     assert lines["COMMAND"] == "53750 2"
-    # SETPOINT, COMMAND; the unsigned command, the forged one, the replay: BAD; HEARTBEAT
-    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "6"]
-    assert lines["COUNTS"].split() == ["1", "1", "1", "0"]
+    # SETPOINT, COMMAND; the unsigned command, the forged one, the replay: BAD; HEARTBEAT;
+    # the setpoint of 5 joints BAD, the command for system 7 OTHER, the garbage BAD
+    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "6", "7", "8", "7"]
+    # rejected unsigned, signature, replay; bad: the 5-joint setpoint and the garbage
+    assert lines["COUNTS"].split() == ["1", "1", "1", "2"]
 
 
 def test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks(tmp_path):

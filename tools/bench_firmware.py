@@ -79,7 +79,7 @@ def part(name, f):
     print('PART', name, time.ticks_diff(b, a) - time.ticks_diff(e, b), R)
 def drain():
     hw.link_step = hw_sim.DUE_SETPOINT
-    app.queued = 0
+    app.fifo[1] = 0
     app._drain_link()
 def supervise():
     app._ages()
@@ -88,7 +88,7 @@ def telemetry():
     c = app.control
     c.diagnostics()
     d = app.drives
-    app.link.telemetry(app.cycle, 1000, app.seq, app.queued, app.state, 0, app.reason,
+    app.link.telemetry(app.cycle, 1000, app.seq, app.fifo[1], app.state, 0, app.reason,
                        c.status, app.stats, d.faults, d.fault_joints, c.e, c.d_hat, c.kappa)
     app.link.tx_n = 0
 def stats():
@@ -112,7 +112,7 @@ part('codec pack_cmd_from (one joint, the per-frame form)',
 part('telemetry (diagnostics + pack, when sent)', telemetry)
 part('statistics', stats)
 part('link drain (one setpoint)', drain)
-queued = app.queued
+queued = app.fifo[1]
 part('supervision and state machine (last: it moves the state on)', supervise)
 lk = app.link
 print('CHECK', hw.setpoints_left(), queued, lk.rejected_unsigned + lk.rejected_signature

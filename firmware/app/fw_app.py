@@ -3,7 +3,9 @@
 A cycle (the hard path, every tick, heap locked with the C core):
   1. the tick; the hardware layer hands over the CAN frames received (drives.on_frame), and
      every feedback frame is unpacked in one call (drives.take);
-  2. the host link drained (setpoints copied, commands applied: the only parsing);
+  2. the host link drained (each frame's CRC, signature and replay window checked, setpoints
+     queued in the FIFO, commands applied: the only parsing), one setpoint taken from the
+     FIFO (tvmav.push, tvmav.pop);
   3. supervision: the watchdog's ages, drive faults, STOP, the state machine;
   4. the step (the C core) for the state, or zero / the safe torques;
   5. the command frames packed and sent; 6. loop statistics.
@@ -94,6 +96,9 @@ FEEDBACK_LOST_MS = const(50)
 HOST_LOST_MS = const(1500)   # no host HEARTBEAT this long while ARMED/TRACKING: HOLD
 AGE_CAP = const(1 << 20)
 FIFO = const(32)             # setpoints buffered (one consumed a cycle)
+FIFO_FULL = tvmav.FIFO_FULL
+FIFO_EMPTY = tvmav.FIFO_EMPTY
+FIFO_OUTSIDE = tvmav.FIFO_OUTSIDE
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
 C_D = const(100)             # ord("d")
 C_F = const(102)             # ord("f")
@@ -143,17 +148,14 @@ class App:
         self.qdd_des = mv[2 * n:3 * n]
         self.hold = memoryview(array("d", [0.0] * n))   # the position held in ARMED and HOLD
         self.zero = self.control.zero
-        # the setpoint stream's FIFO: FIFO slots of 3n doubles, their sequence numbers
+        # the setpoint stream's FIFO (tvmav.push, tvmav.pop): FIFO slots of 3n doubles, their
+        # sequence numbers, [head, queued, FIFO]; what push converts, from where in the payload
         self.ring = array("d", [0.0] * (FIFO * 3 * n))
-        rv = memoryview(self.ring)
-        self.slots = tuple(rv[i * 3 * n:(i + 1) * 3 * n] for i in range(FIFO))
-        self.slot_q = tuple(rv[i * 3 * n:i * 3 * n + n] for i in range(FIFO))
-        self.slot_seq = [0] * FIFO
-        self.slot_len = 3 * n
+        self.seqs = array("i", [0] * FIFO)
+        self.fifo = array("i", [0, 0, FIFO])
+        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, C_D, SP_STRIDE, 3, ARM_SETPOINT_SEQ, C_I))
         self.q_min = prm.Q_MIN           # the joint limits, looked up once
         self.q_max = prm.Q_MAX
-        self.head = 0
-        self.queued = 0
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
         # before the compliant reaction
         # (memoryviews: an array's own slice store allocates a slice object)
@@ -190,22 +192,13 @@ class App:
         hw = self.hw
         while True:
             kind = link.next(hw)
-            if kind == SETPOINT:         # (the one of every cycle, first and inline)
-                q = self.queued
-                if q >= FIFO:
-                    link.bad += 1        # the host is too far ahead: this one is dropped
+            if kind == SETPOINT:         # (the one of every cycle, first)
+                r = tvmav.push(self.fifo, self.ring, self.seqs, link.pay, self.sp_layout)
+                if r == FIFO_FULL:       # the host is too far ahead: this one is dropped
+                    link.bad += 1
                     self.events |= EV_BAD_LINK
-                    continue
-                # into the FIFO: q, qd, qdd converted in one call that counts what is not
-                # finite (a FAULT); the sequence number kept to 30 bits (SEQ_MASK)
-                i = (self.head + q) % FIFO
-                pay = link.pay
-                if tvmav.getf(pay, ARM_SETPOINT_Q_DES, self.ring, i * self.slot_len, self.n,
-                              C_D, SP_STRIDE, 3):
+                elif r:                  # a NaN or an infinity in it
                     self._fault(R_NONFINITE)
-                    continue
-                self.slot_seq[i] = tvmav.get(pay, ARM_SETPOINT_SEQ, C_I)
-                self.queued = q + 1
             elif kind == NONE:
                 return
             elif kind == HEARTBEAT:
@@ -230,24 +223,22 @@ class App:
 
     def _take_setpoint(self):
         """One setpoint a cycle from the FIFO (in every state: HOLD drains it unused)."""
-        q = self.queued
-        if not q:
-            return
-        i = self.head
         s = self.state
-        if (s == TRACKING or s == ARMED) and tvmav.outside(self.slot_q[i], self.q_min,
-                                                           self.q_max) >= 0:
+        guard = s == TRACKING or s == ARMED
+        seq = tvmav.pop(self.fifo, self.ring, self.seqs, self.sp, self.q_min if guard else None,
+                        self.q_max)
+        if seq == FIFO_EMPTY:
+            return
+        if seq == FIFO_OUTSIDE:
             self._hold(R_LIMIT)          # a setpoint beyond a joint limit is not applied
-        self.sp[:] = self.slots[i]
-        self.seq = self.slot_seq[i]
-        self.head = (i + 1) % FIFO
-        self.queued = q - 1
+            seq = tvmav.pop(self.fifo, self.ring, self.seqs, self.sp, None, None)
+        self.seq = seq
         self.sp_age = 0
         self.have_setpoint = True
 
     def _flush_setpoints(self):
-        self.head = 0
-        self.queued = 0
+        self.fifo[0] = 0
+        self.fifo[1] = 0
 
     def _command(self, code, arg):
         """A COMMAND_LONG: its MAV_RESULT."""
@@ -447,7 +438,7 @@ class App:
             c = self.control
             c.diagnostics()
             d = self.drives
-            link.telemetry(k & SEQ_MASK, PERIOD_US, self.seq, self.queued, self.state,
+            link.telemetry(k & SEQ_MASK, PERIOD_US, self.seq, self.fifo[1], self.state,
                            self.controller, self.reason | self.events, c.status, self.stats,
                            d.faults, d.fault_joints, c.e, c.d_hat, c.kappa)
         if self.cycle % RATE_HZ == 0:

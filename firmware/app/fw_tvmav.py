@@ -21,6 +21,11 @@ NOT_FRAME = 6
 UNSIGNED = 7
 MISMATCH = 8
 PRODUCT = 0x80
+FIFO_OK = 0
+FIFO_FULL = 1
+FIFO_NONFINITE = 2
+FIFO_EMPTY = -1
+FIFO_OUTSIDE = -2
 _HEADER = 10
 _STREAMS = 8
 _FMT = {66: "B", 98: "b", 72: "H", 104: "h", 73: "I", 105: "i", 81: "Q", 113: "q", 102: "f",
@@ -112,6 +117,36 @@ def copy(dst, doff, src, soff, count):
     data = bytes(src[soff:soff + count])
     for i in range(count):
         dst[doff + i] = data[i]
+
+
+def push(fifo, ring, seqs, pay, layout):
+    head, queued, slots = fifo[0], fifo[1], fifo[2]
+    if queued >= slots:
+        return FIFO_FULL
+    i = (head + queued) % slots
+    width = len(ring) // slots
+    count, times = layout[1], layout[4]
+    if getf(pay, layout[0], ring, i * width, count, layout[2], layout[3], times):
+        return FIFO_NONFINITE
+    seqs[i] = get(pay, layout[5], layout[6])
+    fifo[1] = queued + 1
+    return FIFO_OK
+
+
+def pop(fifo, ring, seqs, dst, lo, hi):
+    if fifo[1] <= 0:
+        return FIFO_EMPTY
+    i = fifo[0]
+    at = i * (len(ring) // fifo[2])
+    if lo is not None:
+        for j in range(len(lo)):
+            if not (lo[j] <= ring[at + j] <= hi[j]):
+                return FIFO_OUTSIDE
+    for j in range(len(dst)):
+        dst[j] = ring[at + j]
+    fifo[0] = (i + 1) % fifo[2]
+    fifo[1] -= 1
+    return seqs[i]
 
 
 def find(names, buf, off):

@@ -470,6 +470,112 @@ static mp_obj_t tvmav_outside(mp_obj_t x_in, mp_obj_t lo_in, mp_obj_t hi_in) {
 }
 static MP_DEFINE_CONST_FUN_OBJ_3(tvmav_outside_obj, tvmav_outside);
 
+// --- the setpoint FIFO ------------------------------------------------------------------------
+// fifo: array('i') [head, queued, slots]; ring: array('d') of slots records of `width` doubles
+// (width = len(ring) / slots); seqs: array('i') of slots sequence numbers. One push and one pop
+// a cycle, in C: in bytecode they were ~20 attribute loads and stores and three calls.
+enum { FIFO_OK = 0, FIFO_FULL = 1, FIFO_NONFINITE = 2, FIFO_EMPTY = -1, FIFO_OUTSIDE = -2 };
+
+static int32_t *ints_of(mp_obj_t obj, size_t *len) {
+    mp_buffer_info_t info;
+    mp_get_buffer_raise(obj, &info, MP_BUFFER_RW);
+    if (info.typecode != 'i') {
+        mp_raise_TypeError(MP_ERROR_TEXT("array('i') expected"));
+    }
+    *len = info.len / sizeof(int32_t);
+    return (int32_t *)info.buf;
+}
+
+// push(fifo, ring, seqs, pay, layout) -> FIFO_OK, FIFO_FULL (dropped) or FIFO_NONFINITE (not
+// queued): the message in `pay` into the next free slot. layout (bytes): the offset of the first
+// group, its count, wire code, the stride of the groups, how many, then the offset of the
+// sequence number (u32, kept to 30 bits as get does) and its code
+static mp_obj_t tvmav_push(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    size_t flen, rlen, slen, plen, llen;
+    int32_t *fifo = ints_of(args[0], &flen);
+    double *ring = doubles_of(args[1], &rlen, MP_BUFFER_WRITE);
+    int32_t *seqs = ints_of(args[2], &slen);
+    const uint8_t *pay = bytes_of(args[3], &plen, MP_BUFFER_READ);
+    const uint8_t *lay = bytes_of(args[4], &llen, MP_BUFFER_READ);
+    need(flen, 3);
+    need(llen, 7);
+    size_t slots = fifo[2], off = lay[0], count = lay[1], stride = lay[3], times = lay[4];
+    int code = lay[2];
+    size_t size = wire_size(code);
+    if (slots == 0 || slen < slots || fifo[0] < 0 || (size_t)fifo[0] >= slots || fifo[1] < 0) {
+        mp_raise_ValueError(MP_ERROR_TEXT("fifo"));
+    }
+    if (count == 0 || times == 0) {
+        mp_raise_ValueError(MP_ERROR_TEXT("layout"));
+    }
+    size_t width = rlen / slots;
+    need(width, count * times);
+    need(plen, off + (times - 1) * stride + count * size);
+    need(plen, lay[5] + wire_size(lay[6]));
+    if ((size_t)fifo[1] >= slots) {
+        return MP_OBJ_NEW_SMALL_INT(FIFO_FULL);
+    }
+    size_t i = (fifo[0] + fifo[1]) % slots;
+    double *d = ring + i * width;
+    int bad = 0;
+    for (size_t t = 0; t < times; ++t) {
+        for (size_t j = 0; j < count; ++j) {
+            double v = get_value(pay + off + t * stride + j * size, code);
+            bad |= !(v - v == 0);
+            d[t * count + j] = v;
+        }
+    }
+    if (bad) {
+        return MP_OBJ_NEW_SMALL_INT(FIFO_NONFINITE);
+    }
+    seqs[i] = (int32_t)((uint64_t)get_value(pay + lay[5], lay[6]) & 0x3FFFFFFF);
+    fifo[1] += 1;
+    return MP_OBJ_NEW_SMALL_INT(FIFO_OK);
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_push_obj, 5, 5, tvmav_push);
+
+// pop(fifo, ring, seqs, dst, lo, hi) -> the sequence number of the oldest slot, copied into dst
+// (len(dst) doubles) and taken off; FIFO_EMPTY; or, with bounds (lo, hi: array('d'); None for
+// none), FIFO_OUTSIDE when one of its first len(lo) values is outside [lo, hi] (or not
+// finite): it is then left queued (the caller holds first, then pops it without bounds)
+static mp_obj_t tvmav_pop(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    size_t flen, rlen, slen, dlen;
+    int32_t *fifo = ints_of(args[0], &flen);
+    const double *ring = doubles_of(args[1], &rlen, MP_BUFFER_READ);
+    int32_t *seqs = ints_of(args[2], &slen);
+    double *dst = doubles_of(args[3], &dlen, MP_BUFFER_WRITE);
+    need(flen, 3);
+    size_t slots = fifo[2];
+    if (slots == 0 || slen < slots || fifo[0] < 0 || (size_t)fifo[0] >= slots) {
+        mp_raise_ValueError(MP_ERROR_TEXT("fifo"));
+    }
+    if (fifo[1] <= 0) {
+        return MP_OBJ_NEW_SMALL_INT(FIFO_EMPTY);
+    }
+    size_t width = rlen / slots, i = fifo[0];
+    need(width, dlen);
+    const double *src = ring + i * width;
+    if (args[4] != mp_const_none) {
+        size_t ll, hl;
+        const double *lo = doubles_of(args[4], &ll, MP_BUFFER_READ);
+        const double *hi = doubles_of(args[5], &hl, MP_BUFFER_READ);
+        need(hl, ll);
+        need(width, ll);
+        for (size_t j = 0; j < ll; ++j) {
+            if (!(src[j] >= lo[j] && src[j] <= hi[j])) {
+                return MP_OBJ_NEW_SMALL_INT(FIFO_OUTSIDE);
+            }
+        }
+    }
+    memcpy(dst, src, dlen * sizeof(double));
+    fifo[0] = (i + 1) % slots;
+    fifo[1] -= 1;
+    return MP_OBJ_NEW_SMALL_INT(seqs[i]);
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_pop_obj, 6, 6, tvmav_pop);
+
 // --- signing state ---------------------------------------------------------------------------
 static uint8_t *state_of(mp_obj_t st_in) {
     size_t len;
@@ -814,6 +920,8 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_take), MP_ROM_PTR(&tvmav_take_obj) },
     { MP_ROM_QSTR(MP_QSTR_frame), MP_ROM_PTR(&tvmav_frame_obj) },
     { MP_ROM_QSTR(MP_QSTR_seek), MP_ROM_PTR(&tvmav_seek_obj) },
+    { MP_ROM_QSTR(MP_QSTR_push), MP_ROM_PTR(&tvmav_push_obj) },
+    { MP_ROM_QSTR(MP_QSTR_pop), MP_ROM_PTR(&tvmav_pop_obj) },
     { MP_ROM_QSTR(MP_QSTR_send_n), MP_ROM_PTR(&tvmav_send_n_obj) },
     { MP_ROM_QSTR(MP_QSTR_STATE_LEN), MP_ROM_INT(STATE_LEN) },
     { MP_ROM_QSTR(MP_QSTR_OK_SIGNED), MP_ROM_INT(OK_SIGNED) },
@@ -825,6 +933,10 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_NOT_FRAME), MP_ROM_INT(NOT_FRAME) },
     { MP_ROM_QSTR(MP_QSTR_UNSIGNED), MP_ROM_INT(UNSIGNED) },
     { MP_ROM_QSTR(MP_QSTR_MISMATCH), MP_ROM_INT(MISMATCH) },
+    { MP_ROM_QSTR(MP_QSTR_FIFO_FULL), MP_ROM_INT(FIFO_FULL) },
+    { MP_ROM_QSTR(MP_QSTR_FIFO_NONFINITE), MP_ROM_INT(FIFO_NONFINITE) },
+    { MP_ROM_QSTR(MP_QSTR_FIFO_EMPTY), MP_ROM_INT(FIFO_EMPTY) },
+    { MP_ROM_QSTR(MP_QSTR_FIFO_OUTSIDE), MP_ROM_INT(FIFO_OUTSIDE) },
     { MP_ROM_QSTR(MP_QSTR_PRODUCT), MP_ROM_INT(PRODUCT) },
 };
 static MP_DEFINE_CONST_DICT(tvmav_module_globals, tvmav_module_globals_table);

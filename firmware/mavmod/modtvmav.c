@@ -768,7 +768,7 @@ static int verify(uint8_t *st, const uint8_t *f, uint8_t extra) {
     }
     uint64_t ts = get48(sig + 1);
     if (ts >= TS_MAX) {
-        return MP_OBJ_NEW_SMALL_INT(BAD_SIGNATURE);
+        return BAD_SIGNATURE;
     }
     uint8_t *slot = NULL, *oldest = NULL;
     for (int i = 0; i < STREAMS; ++i) {

@@ -30,6 +30,7 @@ AHEAD = 28              # setpoints queued ahead of the applied one (the FIFO ho
 ARM_TIMEOUT = 3.0       # s for the firmware to report ARMED after the arm command
 FIRST_STATE_TIMEOUT = 3.0  # s for the first ARM_JOINT_STATE after the HEARTBEAT
 END_CYCLES = 20         # cycles held at the end before disarming
+TAIL_REPORTS = 2        # telemetry reports the tail at rest lasts (beyond the end hold)
 CONTROLLER_IDS = {"tvude": 0, "ude": 1, "pd": 2}
 MAV_RESULT_ACCEPTED = 0
 
@@ -61,25 +62,48 @@ class RunResult:
     frames: int
 
 
-class Stream:
-    """The setpoints to send: the plan, or after a stop the ramp to rest that replaced it."""
+def tail_cycles(decimation: int) -> int:
+    """Setpoints at rest streamed after the task's last: the firmware reports one cycle in
+    `decimation`, so the report that shows the last applied comes up to `decimation` - 1
+    cycles after it; TAIL_REPORTS reports' worth, then the end hold, keep the firmware
+    TRACKING (its setpoint watchdog quiet) until the host has seen it and commanded HOLD."""
+    return TAIL_REPORTS * max(int(decimation), 1) + END_CYCLES
 
-    def __init__(self, setpoints):
+
+class Stream:
+    """The setpoints to send: the plan, or after a stop the ramp to rest that replaced it;
+    either followed by a tail at rest (its last setpoint, zero velocity and acceleration).
+    `end` is the index of the last setpoint before the tail: applied, the run is complete."""
+
+    def __init__(self, setpoints, tail: int = 0):
         self.q, self.qd, self.qdd = setpoints.q, setpoints.qd, setpoints.qdd
         self.t = setpoints.t
+        self.T = self.t[1] - self.t[0] if len(self.t) > 1 else 1e-3
         self.sent = 0               # next index to send
+        self.tail = tail
+        self.end = len(self.q) - 1
+        self._add_tail()
 
     def __len__(self) -> int:
         return len(self.q)
 
+    def _add_tail(self) -> None:
+        k = self.end
+        rest = np.repeat(self.q[k:k + 1], self.tail, axis=0)
+        zero = np.zeros_like(rest)
+        self.q = np.vstack([self.q[:k + 1], rest])
+        self.qd = np.vstack([self.qd[:k + 1], zero])
+        self.qdd = np.vstack([self.qdd[:k + 1], zero])
+        self.t = np.arange(len(self.q)) * self.T
+
     def replace_rest(self, q, qd, qdd) -> None:
-        """From the next unsent setpoint on, these (a stop ramp)."""
+        """From the next unsent setpoint on, these (a stop ramp), then the tail at rest."""
         k = self.sent
-        T = self.t[1] - self.t[0] if len(self.t) > 1 else 1e-3
         self.q = np.vstack([self.q[:k], q])
         self.qd = np.vstack([self.qd[:k], qd])
         self.qdd = np.vstack([self.qdd[:k], qdd])
-        self.t = np.arange(len(self.q)) * T
+        self.end = len(self.q) - 1
+        self._add_tail()
 
 
 def _say(msg: str) -> None:
@@ -127,7 +151,7 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         link = stack.enter_context(link_factory(address, robot.n, key, timeout=timeout,
                                                 on_message=on_message))
         link.connect()
-        first = _first_state(link, address)
+        first, decimation = _first_state(link, address)
         ik_rate = rate
         setpoints = plan_task(task, robot, first.q[:robot.n], ik_rate)
         watch = None
@@ -145,7 +169,8 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         stack.callback(tlog[0].close)
         for raw, t in frames:
             tlog[0].frame(raw, t)
-        return _run(robot, opts, link, setpoints, cfg, rate, watch, out, tlog[0])
+        return _run(robot, opts, link, Stream(setpoints, tail_cycles(decimation)), cfg, rate,
+                    watch, out, tlog[0])
 
 
 
@@ -232,12 +257,21 @@ class SilProcess:
 
 
 def _first_state(link, address: str):
+    """The arm's state, and the firmware's telemetry decimation: the cycles between two
+    reports in a row (one lost on the way makes it larger: a longer tail, harmless)."""
     end = time.monotonic() + FIRST_STATE_TIMEOUT
+    seen: list = []
     while time.monotonic() < end:
         link.heartbeat()
-        got = link.poll(0.05)
-        if got:
-            return got[-1]
+        seen += link.poll(0.05)
+        if len(seen) >= 2:
+            steps = [b.cycle - a.cycle for a, b in zip(seen, seen[1:], strict=False)
+                     if b.cycle > a.cycle]
+            if steps:
+                return seen[-1], min(steps)
+    if seen:
+        raise ModelError(f"link {address}: one joint state but no second within "
+                         f"{FIRST_STATE_TIMEOUT:g} s")
     raise ModelError(f"link {address}: HEARTBEAT but no joint state within "
                      f"{FIRST_STATE_TIMEOUT:g} s")
 
@@ -255,7 +289,7 @@ def _command(link, name: str, arg: float = 0) -> int:
     return link.command(name, arg)
 
 
-def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> RunResult:
+def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -> RunResult:
     names = robot.joint_names
     n = robot.n
     clock = time.monotonic
@@ -269,7 +303,6 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
         _say(f"tvude run: {line}")
 
     sup = sv.Supervisor(sv.Limits.of(robot), cfg, rate=rate, log=log)
-    stream = Stream(setpoints)
     samples = Samples(n)
     status = "done"
     tracking = False             # the firmware has applied a setpoint of ours
@@ -318,15 +351,22 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                 if opts.on_state is not None:
                     for s in states:
                         opts.on_state(s)
-                if tracking and applied >= len(stream) - 1 and done_at is None and \
+                if tracking and applied >= stream.end and done_at is None and \
                         sup.state == sv.RUNNING:
-                    # the task is complete: what the firmware does once its buffer is empty
-                    # (its setpoint watchdog's HOLD, seen in this same batch when telemetry
-                    # is decimated) is the end of the stream, not a trip
+                    # the task is complete (a TRACKING report at or past its last setpoint,
+                    # the tail at rest still streaming): the firmware is told to hold before
+                    # the tail runs out, so its setpoint watchdog stays quiet
                     done_at = now
                     sup.go(sv.DONE, "the task's last setpoint applied", now, states[-1].cycle)
                     _command(link, "hold")
                 sup.observe_batch(states, now)
+                if sup.state == sv.STOPPING and done_at is None and \
+                        states[-1].state not in (sv.FW_ARMED, sv.FW_TRACKING):
+                    # the firmware holds on its own before the ramp's end was seen: at rest
+                    done_at = now
+                    sup.go(sv.HELD, "the firmware holds (stop ramp not finished: "
+                           f"{sv.FW_STATE_NAMES.get(states[-1].state, '?')})", now,
+                           states[-1].cycle)
             if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
                 for j, faults in watch.poll():
                     sup.drive_frame(j, faults, now)
@@ -345,7 +385,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                     done_at = now
             if sup.state in (sv.RUNNING, sv.STOPPING) and states:
                 _top_up(link, stream, sup, applied)
-                if tracking and applied >= len(stream) - 1 and done_at is None:
+                if tracking and applied >= stream.end and done_at is None:
                     done_at = now
                     if sup.state == sv.RUNNING:
                         sup.go(sv.DONE, "the task's last setpoint applied", now,
@@ -363,7 +403,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
                 break
             if now - last_progress > 0.2 and len(samples):
                 last_progress = now
-                _progress(samples, len(stream), names)
+                _progress(samples, stream.end + 1, names)
     except KeyboardInterrupt:
         status = "interrupted"
         sup.go(sv.HELD, "interrupted (Ctrl-C): hold, then disarm", clock())
@@ -376,7 +416,7 @@ def _run(robot, opts, link, setpoints, cfg, rate, watch, out: Path, tlog) -> Run
         sup.go(sv.DISARMED, "disarmed" if sup.state != sv.LOST else "firmware lost",
                clock())
         sys.stderr.write("\n")
-    outputs = _write(robot, opts, samples, sup, lines, out)
+    outputs = _write(robot, opts, samples, _task_part(samples, stream.end), sup, lines, out)
     metrics = outputs.pop("_metrics")
     return RunResult(status, sup.trip, samples, sup.transitions, metrics, outputs,
                      tlog.frames)
@@ -438,7 +478,18 @@ def _progress(samples: Samples, total: int, names) -> None:
     sys.stderr.flush()
 
 
-def _write(robot, opts, samples, sup, lines, out: Path) -> dict:
+def _task_part(samples: Samples, end: int) -> Samples:
+    """The samples up to the first that reports a setpoint of the tail at rest (after `end`):
+    what the metrics are computed over (the parquet and the figure keep them all)."""
+    seq = samples.array("setpoint_seq") if len(samples) else np.zeros(0)
+    past = np.flatnonzero(seq > end)
+    k = int(past[0]) if past.size else len(samples)
+    part = Samples(samples.n)
+    part.add_batch(samples.states[:k], samples.q_des[:k], samples.qd_des[:k])
+    return part
+
+
+def _write(robot, opts, samples, task_part, sup, lines, out: Path) -> dict:
     names = robot.joint_names
     outputs = {"tlog": out / "run.tlog"}
     outputs["parquet"] = write_parquet(samples, names, out / "samples.parquet")
@@ -452,7 +503,7 @@ def _write(robot, opts, samples, sup, lines, out: Path) -> dict:
                 "stopped_by": None if sup.trip is None else
                 {"watch": sup.trip.watch, "reaction": sup.trip.reaction,
                  "cause": sup.trip.cause}}
-    m = run_metrics(samples, names, task_name, opts.controller, settings)
+    m = run_metrics(task_part, names, task_name, opts.controller, settings)
     outputs["metrics"] = write_json(m, out / "metrics.json")
     if opts.json:
         write_json(m, Path(opts.json))

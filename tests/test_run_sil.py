@@ -206,3 +206,59 @@ def test_collision_in_the_rig(fw_cmd, keyed, tmp_path, default_arm):
     print(f"collision in the rig: wrench from cycle {applied}, tripped at cycle "
           f"{res.trip.cycle}: {delay * 1e3:.0f} ms; {res.trip.cause}")
     assert 0 <= delay <= COLLISION_BOUND
+
+
+PEAK_BAND = (0.8, 1.2)     # the rig's peak |e| against the co-simulation's, per joint: the
+                           # same C core and plant; the rig samples 1 cycle in 10 (it can miss
+                           # the peak) and adds CAN, the drive emulator, real time
+
+
+def test_the_acceptance_command_sil_line(tmp_path, default_arm):
+    """Exactly `tvude run --sil --task line --out DIR --json FILE`, as typed on a fresh clone
+    (no key file: --sil makes one for the run): the rig at real time, its telemetry 1 cycle in
+    10 as the Teensy sends it. Exit 0, the metrics printed and written, each joint's peak |e|
+    within PEAK_BAND of the direct co-simulation of the same line, the arm at the line's end
+    (FK of the last reported joints), the tlog read back by mavutil."""
+    import json
+
+    from tvude.host.experiments import Settings, run_experiment
+    from tvude.host.mav import dialect
+    from tvude.host.metrics import metrics
+    from tvude.host.runlog import read_tlog
+
+    skip_unless("unix")
+    out, js = tmp_path / "out", tmp_path / "m.json"
+    env = dict(os.environ, HOME=str(tmp_path / "home"))   # no ~/.config/tvude/mavlink.key
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "tvude.host.cli", "run", "--sil", "--task",
+                        "line", "--out", str(out), "--json", str(js)],
+                       capture_output=True, text=True, timeout=900, env=env)
+    took = time.monotonic() - t0
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "| tvude |" in p.stdout
+    assert "running → done" in p.stderr and "SETPOINT_TIMEOUT" not in p.stderr
+    got = json.loads(js.read_text())["scenarios"]["line"]["tvude"]["joints"]
+    assert json.loads((out / "metrics.json").read_text())["scenarios"]["line"]["tvude"][
+        "joints"] == got
+    exp = run_experiment(default_arm, ["free"], ["tvude"], Settings(), tmp_path / "cosim")
+    want = metrics(exp)["scenarios"]["free"]["tvude"]["joints"]
+    print(f"acceptance run in {took:.1f} s; peak |e| rig / co-simulation (mrad): " + ", ".join(
+        f"{k} {got[k]['peak_e'] * 1e3:.3f}/{want[k]['peak_e'] * 1e3:.3f}" for k in want))
+    for k in want:
+        ratio = got[k]["peak_e"] / want[k]["peak_e"]
+        assert PEAK_BAND[0] <= ratio <= PEAK_BAND[1], (k, got[k], want[k])
+        assert got[k]["ss_e"] < 0.1 * want[k]["peak_e"], (k, got[k])   # at rest at the end
+    msgs = read_tlog(out / "run.tlog", dialect())
+    kinds: dict = {}
+    for msg in msgs:
+        kinds[(msg.get_type(), msg.get_srcSystem())] = \
+            kinds.get((msg.get_type(), msg.get_srcSystem()), 0) + 1
+    assert kinds.get(("HEARTBEAT", 1), 0) >= 2 and kinds.get(("HEARTBEAT", 255), 0) >= 2
+    # 4 s of line at 1 kHz, reported 1 cycle in 10
+    for kind in ("ARM_JOINT_STATE", "ARM_ESTIMATE", "ARM_STATUS"):
+        assert kinds.get((kind, 1), 0) >= 390, (kind, kinds)
+    last = [m for m in msgs if m.get_type() == "ARM_JOINT_STATE"][-1]
+    q0 = np.array([0.0, 0.5, 1.1, 0.0, 0.9, 0.0])
+    end = np.asarray(default_arm.fk(q0), float)[:3, 3] + [-0.12, 0.20, -0.08]
+    reached = np.asarray(default_arm.fk(np.array(last.q[:6])), float)[:3, 3]
+    assert np.linalg.norm(reached - end) < LINE_END_TOL

@@ -2,8 +2,9 @@
 free-running at the control rate, paced to the wall clock, the firmware idle until a client
 arms it. A drive that is not running engages its joint's holding brake (the plant FMU's
 `brake` input), so an idle service holds the arm where it stands. The firmware's own
-link socket serves MAVLink on the given address (its first client is its peer), signed with
-the key file's key.
+link socket serves MAVLink on the given address to up to 4 clients at once (firmware/app/
+hw_rig.py: each heard within 3 s gets every datagram out), signed with the key file's key;
+state-changing messages are accepted from any client that signs them with that key.
 
     with SilService(robot, firmware_cmd, mavlink="udpin:127.0.0.1:14560", key_file=path) as s:
         ...                                  # a client connects with ArmLink("udp:...")

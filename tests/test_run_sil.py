@@ -262,3 +262,48 @@ def test_the_acceptance_command_sil_line(tmp_path, default_arm):
     end = np.asarray(default_arm.fk(q0), float)[:3, 3] + [-0.12, 0.20, -0.08]
     reached = np.asarray(default_arm.fk(np.array(last.q[:6])), float)[:3, 3]
     assert np.linalg.norm(reached - end) < LINE_END_TOL
+
+
+def test_a_second_client_watches_a_run(tmp_path, keyed):
+    """`tvude sil` serving, `tvude run --link` driving it, and meanwhile a second client in a
+    process of its own (tests/watch_client.py: mavutil, unsigned HEARTBEATs only) on the same
+    address: it receives the firmware's HEARTBEATs and the same telemetry the host logs, the
+    whole line through."""
+    import json
+
+    from tvude.host.mav import dialect
+    from tvude.host.rig import free_port
+    from tvude.host.runlog import read_tlog
+
+    skip_unless("unix")
+    _key, key_file = keyed
+    port = free_port()
+    sil = _tvude("sil", "--mavlink", f"udpin:127.0.0.1:{port}", "--key", key_file)
+    try:
+        line = sil.stdout.readline()
+        assert "serving MAVLink" in line, line + sil.stderr.read()
+        watcher = subprocess.Popen([sys.executable, str(Path(__file__).parent /
+                                                        "watch_client.py"), str(port), "120"],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(1.0)   # it is a client before the run starts
+        out = tmp_path / "out"
+        run = subprocess.run([sys.executable, "-m", "tvude.host.cli", "run", "--link",
+                              f"udp:127.0.0.1:{port}", "--key", key_file, "--task", "line",
+                              "--out", str(out), "--timeout", "30"],
+                             capture_output=True, text=True, timeout=300)
+        seen_out, seen_err = watcher.communicate(timeout=130)
+    finally:
+        sil.send_signal(signal.SIGTERM)
+        sil.wait(30)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert watcher.returncode == 0, seen_err[-2000:]
+    seen = json.loads(seen_out.splitlines()[-1])
+    host = [m for m in read_tlog(out / "run.tlog", dialect())
+            if m.get_type() == "ARM_JOINT_STATE"]
+    print(f"second client: {seen}; the host logged {len(host)} ARM_JOINT_STATEs")
+    assert seen["counts"].get("HEARTBEAT", 0) >= 2
+    assert 3 in seen["states"]                                 # it saw the arm TRACKING
+    assert seen["counts"].get("ARM_JOINT_STATE", 0) >= len(host) // 2
+    # the line to its end (the host stops logging when it disarms; the watcher goes on)
+    assert seen["seq_max"] >= max(m.setpoint_seq for m in host)
+    assert sil.returncode == 0

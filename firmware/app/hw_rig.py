@@ -9,10 +9,17 @@ nothing and refuses every message that must be signed. Its first signing timesta
 clock's (MAVLink's 10 us units since 2015-01-01).
 Datagrams are read with tvude.recv_once into preallocated buffers, one datagram at a time
 (without the C module, with recv: it allocates, as the portable step does anyway).
-The host link's peer (where telemetry goes) is the sender of the first link datagram: learnt
-once, outside the locked loop (learn_peer), and then the socket is connected to it.
+The host link serves up to PEERS clients at once (a host, a ground station, a script): each
+one's first datagram, on the listening socket, gives its address (learn_peer, outside the
+locked loop: that allocates, once a client); it gets a socket of its own on the same port,
+connected to it, so that the kernel delivers its datagrams there and every datagram out is a
+plain send (nothing allocated in the loop). Every datagram out goes to every client heard
+within PEER_TTL_MS: telemetry and HEARTBEATs, and the answers to what one asked (which the
+others see too, as MAVLink's broadcast PARAM_VALUEs). What a client may do is the link's
+business (fw_link: state-changing messages signed only), not the socket's.
 """
 
+import select
 import socket
 
 from micropython import const
@@ -33,7 +40,10 @@ try:
     from tvmav import send_n
 except ImportError:
     def send_n(sock, buf, n):
-        return sock.send(memoryview(buf)[:n])
+        try:
+            return sock.send(memoryview(buf)[:n])
+        except OSError as exc:      # as tvmav.send_n: the error returned, not raised
+            return -exc.errno
 
 MAVLINK_EPOCH = const(1420070400)   # 2015-01-01 in unix seconds
 
@@ -49,6 +59,9 @@ C_DONE = const(2)
 C_HELLO = const(3)
 C_BYE = const(4)
 MASK30 = const(0x3FFFFFFF)
+PEERS = const(4)              # clients served at once
+PEER_TTL_MS = const(3000)     # a client not heard this long gets nothing more (a ground
+                              # station's HEARTBEAT comes every 1 s)
 
 
 def _addr(host, port):
@@ -105,11 +118,21 @@ class Hardware:
         self.bus = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.bus.bind(_addr("127.0.0.1", 0))
         self.bus.connect(_addr(hub_host, hub_port))
-        self.link = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.link.bind(_addr("127.0.0.1", link_port))
-        self.link.setblocking(False)
-        self.peer = None
+        self.link_addr = _addr("127.0.0.1", link_port)
+        self.link = self._link_socket()          # the listening one: new clients
+        self.poller = select.poll()
+        self.poller.register(self.link, select.POLLIN)
+        for _ in self.poller.ipoll(0):           # its result tuple made now, not in the loop
+            pass
+        self.peer = None                          # the first client's address
+        self.peer_addrs = [None] * PEERS
+        self.peer_socks = [None] * PEERS
+        self.peer_heard = [0] * PEERS             # the tick (k) a datagram came from it
+        self.peer_ttl = (PEER_TTL_MS * 1000) // period_us
+        self.peers_refused = 0                    # new clients while the table was full
+        self.rx_peer = 0
         self.pending = 0
+        self.pending_peer = 0
         # one byte more than the largest frame, so that an over-long datagram shows
         self.rx = bytearray(HEADER + MAX_DATA + 1)
         rxv = memoryview(self.rx)
@@ -180,37 +203,91 @@ class Hardware:
             else:
                 drives.put(can_id, self.rx_data[got - HEADER])
 
+    def _link_socket(self):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # one port, many sockets
+        sock.bind(self.link_addr)
+        sock.setblocking(False)
+        return sock
+
+    def _fresh(self, i):
+        return self.peer_socks[i] is not None and \
+            ((self.k - self.peer_heard[i]) & MASK30) < self.peer_ttl
+
     def learn_peer(self):
-        """Until the host has spoken: take its first datagram's address (allocates; called
-        outside the locked loop) and connect the link socket to it."""
-        if self.peer is not None:
+        """A datagram on the listening socket: from a new client (or from a known one, sent
+        before its socket was connected), kept for link_recv. Called every cycle outside the
+        locked loop; allocates only when a datagram is waiting there."""
+        if self.pending:
+            return
+        for _ in self.poller.ipoll(0):
+            break
+        else:
             return
         try:
             data, addr = self.link.recvfrom(1024)
         except OSError:
             return
-        self.peer = addr
-        self.link.connect(addr)
+        i = self._peer_slot(addr)
+        if i < 0:
+            self.peers_refused += 1
+            return
         self.pending_data = data
         self.pending = len(data)
+        self.pending_peer = i
+
+    def _peer_slot(self, addr):
+        free = -1
+        for i in range(PEERS):
+            if self.peer_addrs[i] == addr:
+                return i
+            if free < 0 and not self._fresh(i):
+                free = i
+        if free < 0:
+            return -1
+        if self.peer_socks[free] is not None:
+            self.peer_socks[free].close()
+        sock = self._link_socket()
+        sock.connect(addr)
+        self.peer_socks[free] = sock
+        self.peer_addrs[free] = addr
+        self.peer_heard[free] = self.k
+        if self.peer is None:
+            self.peer = addr
+        return free
 
     def link_recv(self, buf):
-        """One host-link datagram into buf: its length, or 0 if none is waiting."""
+        """One host-link datagram into buf (from any client, one after the other): its
+        length, or 0 when none is waiting (then the next call starts again at the first)."""
         if self.pending:
             n = self.pending
             self.pending = 0
+            self.peer_heard[self.pending_peer] = self.k
             if n <= len(buf):   # a longer one is not copied: its length alone marks it bad
                 buf[0:n] = self.pending_data
             return n
-        if self.peer is None:
-            return 0
-        got = recv_once(self.link, buf)
-        return got if got else 0
+        socks = self.peer_socks
+        while self.rx_peer < PEERS:
+            i = self.rx_peer
+            sock = socks[i]
+            if sock is not None:
+                try:
+                    got = recv_once(sock, buf)
+                except OSError:      # its port closed (an ICMP error): nothing from it
+                    got = None
+                if got:
+                    self.peer_heard[i] = self.k
+                    return got
+            self.rx_peer = i + 1
+        self.rx_peer = 0
+        return 0
 
     def link_send(self, buf, n):
-        """buf[0:n] as one datagram to the host."""
-        if self.peer is not None:
-            send_n(self.link, buf, n)
+        """buf[0:n] as one datagram to every client heard within PEER_TTL_MS."""
+        socks = self.peer_socks
+        for i in range(PEERS):
+            if self._fresh(i):
+                send_n(socks[i], buf, n)    # an error (its port closed) is returned, not raised
 
     def can_send(self, bus, can_id, data):
         n = len(data)

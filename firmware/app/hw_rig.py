@@ -131,8 +131,8 @@ class Hardware:
         self.peer_ttl = (PEER_TTL_MS * 1000) // period_us
         self.peers_refused = 0                    # new clients while the table was full
         self.rx_peer = 0
-        self.pending = 0
-        self.pending_peer = 0
+        self.pending = []                         # (datagram, client) read by learn_peer
+        self.pending_at = 0
         # one byte more than the largest frame, so that an over-long datagram shows
         self.rx = bytearray(HEADER + MAX_DATA + 1)
         rxv = memoryview(self.rx)
@@ -215,26 +215,29 @@ class Hardware:
             ((self.k - self.peer_heard[i]) & MASK30) < self.peer_ttl
 
     def learn_peer(self):
-        """A datagram on the listening socket: from a new client (or from a known one, sent
-        before its socket was connected), kept for link_recv. Called every cycle outside the
-        locked loop; allocates only when a datagram is waiting there."""
-        if self.pending:
+        """Datagrams on the listening socket: a new client's first (and what it sent before
+        its own socket was connected), kept for link_recv. Called every cycle outside the
+        locked loop; allocates only when a client is new (and then everything waiting is
+        read at once, so that nothing later does)."""
+        if self.pending_at < len(self.pending):
             return
         for _ in self.poller.ipoll(0):
             break
         else:
             return
-        try:
-            data, addr = self.link.recvfrom(1024)
-        except OSError:
-            return
-        i = self._peer_slot(addr)
-        if i < 0:
-            self.peers_refused += 1
-            return
-        self.pending_data = data
-        self.pending = len(data)
-        self.pending_peer = i
+        got = []
+        while True:
+            try:
+                data, addr = self.link.recvfrom(1024)
+            except OSError:
+                break
+            i = self._peer_slot(addr)
+            if i < 0:
+                self.peers_refused += 1
+            else:
+                got.append((data, i))
+        self.pending = got
+        self.pending_at = 0
 
     def _peer_slot(self, addr):
         free = -1
@@ -259,12 +262,13 @@ class Hardware:
     def link_recv(self, buf):
         """One host-link datagram into buf (from any client, one after the other): its
         length, or 0 when none is waiting (then the next call starts again at the first)."""
-        if self.pending:
-            n = self.pending
-            self.pending = 0
-            self.peer_heard[self.pending_peer] = self.k
+        if self.pending_at < len(self.pending):
+            data, i = self.pending[self.pending_at]
+            self.pending_at += 1
+            self.peer_heard[i] = self.k
+            n = len(data)
             if n <= len(buf):   # a longer one is not copied: its length alone marks it bad
-                buf[0:n] = self.pending_data
+                buf[0:n] = data
             return n
         socks = self.peer_socks
         while self.rx_peer < PEERS:

@@ -29,6 +29,9 @@ from tvude.codegen.errors import ModelError
 from .link import load_key
 
 BEHIND = 0.1    # s behind the wall clock: the rig says (once) that it runs slower
+LATE_CYCLES = 2  # cycles late made up at once; beyond, the time is lost (as a board's missed
+                 # ticks): a rig sprinting to catch up would eat the firmware's setpoint
+                 # buffer faster than any host refills it
 
 
 def parse_serve_address(address: str) -> int:
@@ -65,6 +68,7 @@ class SilService:
         self._error: BaseException | None = None
         self.cycles = 0
         self.slow = False
+        self.lost = 0.0     # s of wall clock the rig fell behind and did not make up
 
     # -- set up ------------------------------------------------------------------------------
     def __enter__(self) -> SilService:
@@ -155,13 +159,14 @@ class SilService:
                 ahead = start + k * T - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
-                elif -ahead > BEHIND:
-                    if not self.slow:
+                elif -ahead > LATE_CYCLES * T:
+                    start -= ahead + LATE_CYCLES * T     # the rest is lost, not sprinted
+                    self.lost += -ahead - LATE_CYCLES * T
+                    if self.lost > BEHIND and not self.slow:
                         self.slow = True
-                        self._say(f"tvude sil: the rig runs slower than real time (more than "
-                                  f"{BEHIND * 1e3:.0f} ms behind after {k} cycles); it goes on "
-                                  "slower")
-                    start = time.monotonic() - k * T
+                        self._say(f"tvude sil: the rig runs slower than real time ("
+                                  f"{self.lost * 1e3:.0f} ms lost after {k} cycles); it goes "
+                                  "on slower")
         except BaseException as exc:  # reported by check() in the serving thread
             self._error = exc
             self._stop.set()

@@ -38,15 +38,30 @@ class DriveWatch:
             write_bus(defn, tmp)
             db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))
         self.bus = bus
+        try:
+            self._fd = bus.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            self._fd = None      # an interface without a descriptor (virtual): recv(0) only
         self.frames = 0
         self._by_id = {}
         for f in defn.frames:
             if f.kind in ("fb", "status"):
                 self._by_id[f.can_id] = (f.joint, db.get_message_by_frame_id(f.can_id))
 
+    def _waiting(self) -> bool:
+        """A frame waits on the bus's socket (select: python-can's recv(0) on the rig's
+        interface would register with the hub again each time it finds nothing)."""
+        import select
+
+        if self._fd is None:
+            return True
+        return bool(select.select([self._fd], [], [], 0)[0])
+
     def poll(self, limit: int = 1000) -> list[tuple[int, int]]:
         out = []
         for _ in range(limit):
+            if not self._waiting():
+                break
             msg = self.bus.recv(0.0)
             if msg is None:
                 break

@@ -331,6 +331,11 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
             link.heartbeat()
             sup.tick(now)
             states = link.poll(0.001)
+            if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
+                # the bus first: a drive's frame of a cycle is on it before the firmware's
+                # telemetry of that cycle, so a drive fault is the drive watch's
+                for j, faults in watch.poll():
+                    sup.drive_frame(j, faults, now)
             if sup.state == sv.ARMING:
                 up = [i for i, s in enumerate(states) if s.state in (sv.FW_ARMED,
                                                                      sv.FW_TRACKING)]
@@ -367,9 +372,6 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
                     sup.go(sv.HELD, "the firmware holds (stop ramp not finished: "
                            f"{sv.FW_STATE_NAMES.get(states[-1].state, '?')})", now,
                            states[-1].cycle)
-            if watch is not None and sup.state in (sv.RUNNING, sv.STOPPING):
-                for j, faults in watch.poll():
-                    sup.drive_frame(j, faults, now)
             if sup.state == sv.ARMING and now > armed_by:
                 raise ModelError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
             if sup.trip is not None and not acted:

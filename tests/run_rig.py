@@ -60,7 +60,9 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, inbox, outbox):
                         msg = None
                     if msg == "stop":
                         break
-                    if msg is not None:
+                    if msg is not None and msg[0] == "!fault":
+                        rig.drives.inject_fault(msg[1], msg[2])
+                    elif msg is not None:
                         plant.set_input(*msg)
                         applied.append((k, *msg))
                     q_log.append(plant.get("q")[:n])
@@ -156,6 +158,10 @@ class FreeRig:
 
     def set_plant_input(self, name: str, value) -> None:
         self.inbox.put((name, value))
+
+    def inject_fault(self, joint: int, bits: int) -> None:
+        """A fault of joint's drive (the emulator's inject_fault), at the next cycle."""
+        self.inbox.put(("!fault", joint, bits))
 
     def __enter__(self) -> FreeRig:
         self.proc.start()

@@ -366,6 +366,7 @@ def cmd_sil(args: argparse.Namespace) -> int:
             _sil_firmware(robot, args, work)
         rate = args.rate or _stability(args, robot).rate
         with SilService(robot, cmd, args.mavlink, key, rate=rate) as service:
+            print(f"tvude sil: the rig's CAN bus is {service.can_address}", flush=True)
             print(f"tvude sil: serving MAVLink on {args.mavlink}", flush=True)
             while not stop.is_set() and service.running:
                 stop.wait(0.2)
@@ -499,8 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "(the default when no --link is given)")
     run.add_argument("--link", default=None, help="the firmware's MAVLink address: "
                      "udp:HOST:PORT or serial:/dev/ttyACM0[:BAUD]")
-    run.add_argument("--can", default=None, help="watch the drives on this CAN bus "
-                     "(socketcan:can0); --sil watches the rig's bus")
+    run.add_argument("--can", default=None, help="watch the drives on this CAN bus: "
+                     "INTERFACE:CHANNEL of python-can (socketcan:can0), or with --sil 'rig' "
+                     "(the rig's bus)")
     run.add_argument("--task", default="line", help="line, joint:J=ANGLE,...[,duration=S], "
                      "or a TOML file of waypoints (docs/run.md)")
     run.add_argument("--controller", choices=tuple(REPORT_ORDER), default="tvude")

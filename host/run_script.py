@@ -125,6 +125,13 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
     if opts.controller not in CONTROLLER_IDS:
         raise ModelError(f"controller '{opts.controller}' (known: "
                          f"{', '.join(CONTROLLER_IDS)})")
+    if opts.can == "rig" and opts.link is not None:
+        raise ModelError("--can rig: the rig's bus, with --sil only (an arm's bus is "
+                         "INTERFACE:CHANNEL, e.g. socketcan:can0)")
+    if opts.can is not None and opts.can != "rig":
+        from .can_watch import parse_spec
+
+        parse_spec(opts.can)
     task = parse_task(opts.task, robot)
     cfg_table = dict(robot.config.sections.get("supervisor", {}) or {})
     cfg_table.update(opts.supervisor)
@@ -146,6 +153,8 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         if address is None:
             service = stack.enter_context(SilProcess(robot, key, opts.key))
             address = service.address
+            if can_spec == "rig":
+                can_spec = service.can
         # a rig just started may take longer than an arm to send its first HEARTBEAT
         timeout = opts.timeout if opts.link is not None else max(opts.timeout, SIL_CONNECT)
         link = stack.enter_context(link_factory(address, robot.n, key, timeout=timeout,
@@ -156,9 +165,9 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         setpoints = plan_task(task, robot, first.q[:robot.n], ik_rate)
         watch = None
         if can_spec:
-            from .can_watch import DriveWatch, open_bus
+            from .can_watch import DriveWatch, open_bus, watched_ids
 
-            watch = DriveWatch(robot, rate, open_bus(can_spec))
+            watch = DriveWatch(robot, rate, open_bus(can_spec, watched_ids(robot, rate)))
             stack.callback(watch.close)
         out = Path(opts.out)
         try:
@@ -218,6 +227,7 @@ class SilProcess:
         if getattr(robot.config, "path", None):
             self.cmd += ["--config", str(robot.config.path)]
         self.proc = None
+        self.can = None          # the rig's CAN bus, as `tvude sil` says it
 
     def __enter__(self) -> SilProcess:
         import subprocess
@@ -229,6 +239,8 @@ class SilProcess:
         end = time.monotonic() + SIL_START
         while True:
             line = self.proc.stdout.readline()
+            if "CAN bus is " in line:
+                self.can = line.split("CAN bus is ", 1)[1].strip()
             if "serving MAVLink" in line:
                 return self
             if not line or time.monotonic() > end:

@@ -116,6 +116,11 @@ class SilService:
         if hasattr(self, "_tmp"):
             self._tmp.cleanup()
 
+    @property
+    def can_address(self) -> str:
+        """The rig's CAN bus for python-can (`--can`): interface tvude (host/can_plugin.py)."""
+        return f"tvude:127.0.0.1:{self.rig.hub.port}"
+
     # -- running -----------------------------------------------------------------------------
     def set_plant_input(self, name: str, value) -> None:
         """An input of the plant FMU (e.g. a tip wrench), applied at the next cycle."""

@@ -48,7 +48,8 @@ def test_fault_bytes_from_the_virtual_bus_trip_the_drive_watch(default_arm):
     defn, drives = _emulator(default_arm)
     channel = f"tvude-test-{uuid.uuid4().hex}"
     drives_side = can.Bus(interface="virtual", channel=channel)
-    watch = DriveWatch(default_arm, RATE, can.Bus(interface="virtual", channel=channel))
+    watch = DriveWatch(default_arm, RATE, can.Bus(interface="virtual", channel=channel),
+                       budget=10.0)
     try:
         for k in range(defn.status_every):    # every STATUS frame once, no fault
             _send_cycle(drives_side, drives, k, n)
@@ -75,6 +76,30 @@ def test_fault_bytes_from_the_virtual_bus_trip_the_drive_watch(default_arm):
         drives_side.send(can.Message(arbitration_id=fb3.can_id, data=b"\xff",
                                      is_extended_id=False))
         assert watch.poll() == []
+    finally:
+        watch.close()
+        drives_side.shutdown()
+
+
+def test_a_poll_stops_at_its_budget_and_the_next_goes_on(default_arm):
+    """A poll that would take longer than its budget returns what it has read; the frames
+    left are the next poll's, none lost on the way."""
+    from tvude.host.can_watch import DriveWatch
+
+    n = default_arm.n
+    defn, drives = _emulator(default_arm)
+    channel = f"tvude-test-{uuid.uuid4().hex}"
+    drives_side = can.Bus(interface="virtual", channel=channel)
+    watch = DriveWatch(default_arm, RATE, can.Bus(interface="virtual", channel=channel),
+                       budget=0.0)
+    try:
+        for k in range(defn.status_every):
+            _send_cycle(drives_side, drives, k, n)
+        sizes = []
+        while len(sizes) < 1000 and (got := watch.poll()):
+            sizes.append(len(got))
+        assert max(sizes) == 1                     # a zero budget: one frame a poll
+        assert sum(sizes) == n * defn.status_every + n
     finally:
         watch.close()
         drives_side.shutdown()

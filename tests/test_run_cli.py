@@ -111,3 +111,13 @@ def test_bad_key_file(tmp_path, text, words):
 def test_sil_and_link_together(tmp_path):
     r = _tvude("run", "--sil", "--link", "udp:127.0.0.1:9", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "choose one" in r.stderr
+
+
+@pytest.mark.parametrize("can_spec, words", [("rig", "with --sil only"),
+                                             ("can0", "expected INTERFACE:CHANNEL")])
+def test_can_rig_with_an_arm_or_a_bad_can_spec(tmp_path, key, can_spec, words):
+    r = _tvude("run", "--link", f"udp:127.0.0.1:{_silent_port()}", "--key", key, "--can",
+               can_spec, "--timeout", "0.5", "--out", str(tmp_path / "out"))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and words in lines[0], r.stderr
+    assert not (tmp_path / "out").exists()

@@ -280,8 +280,12 @@ def test_a_second_client_watches_a_run(tmp_path, keyed):
     port = free_port()
     sil = _tvude("sil", "--mavlink", f"udpin:127.0.0.1:{port}", "--key", key_file)
     try:
-        line = sil.stdout.readline()
-        assert "serving MAVLink" in line, line + sil.stderr.read()
+        said = [sil.stdout.readline()]
+        while said[-1] and "serving MAVLink" not in said[-1]:   # EOF: it exited
+            said.append(sil.stdout.readline())
+        if not said[-1]:
+            sil.wait(30)
+            raise AssertionError("".join(said) + sil.stderr.read()[-2000:])
         watcher = subprocess.Popen([sys.executable, str(Path(__file__).parent /
                                                         "watch_client.py"), str(port), "120"],
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -117,9 +117,13 @@ def service(key_file):
             raise AssertionError("the service did not start: " + "".join(seen)[-2000:])
     assert line.strip() == f"tvude sil: serving MAVLink on udpin:127.0.0.1:{port}"
     yield proc, port
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
+    if proc.poll() is None:      # SIGTERM first: SIGKILL would leave its firmware running
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 def test_an_outside_client_connects_sets_params_is_refused_unsigned_and_tracks(service,

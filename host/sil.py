@@ -2,8 +2,9 @@
 free-running at the control rate, paced to the wall clock, the firmware idle until a client
 arms it. A drive that is not running engages its joint's holding brake (the plant FMU's
 `brake` input), so an idle service holds the arm where it stands. The firmware's own
-link socket serves MAVLink on the given address (its first client is its peer), signed with
-the key file's key.
+link socket serves MAVLink on the given address to up to 4 clients at once (firmware/app/
+hw_rig.py: each heard within 3 s gets every datagram out), signed with the key file's key;
+state-changing messages are accepted from any client that signs them with that key.
 
     with SilService(robot, firmware_cmd, mavlink="udpin:127.0.0.1:14560", key_file=path) as s:
         ...                                  # a client connects with ArmLink("udp:...")
@@ -28,6 +29,9 @@ from tvude.codegen.errors import ModelError
 from .link import load_key
 
 BEHIND = 0.1    # s behind the wall clock: the rig says (once) that it runs slower
+LATE_CYCLES = 2  # cycles late made up at once; beyond, the time is lost (as a board's missed
+                 # ticks): a rig sprinting to catch up would eat the firmware's setpoint
+                 # buffer faster than any host refills it
 
 
 def parse_serve_address(address: str) -> int:
@@ -64,6 +68,7 @@ class SilService:
         self._error: BaseException | None = None
         self.cycles = 0
         self.slow = False
+        self.lost = 0.0     # s of wall clock the rig fell behind and did not make up
 
     # -- set up ------------------------------------------------------------------------------
     def __enter__(self) -> SilService:
@@ -111,6 +116,11 @@ class SilService:
         if hasattr(self, "_tmp"):
             self._tmp.cleanup()
 
+    @property
+    def can_address(self) -> str:
+        """The rig's CAN bus for python-can (`--can`): interface tvude (host/can_plugin.py)."""
+        return f"tvude:127.0.0.1:{self.rig.hub.port}"
+
     # -- running -----------------------------------------------------------------------------
     def set_plant_input(self, name: str, value) -> None:
         """An input of the plant FMU (e.g. a tip wrench), applied at the next cycle."""
@@ -154,13 +164,14 @@ class SilService:
                 ahead = start + k * T - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
-                elif -ahead > BEHIND:
-                    if not self.slow:
+                elif -ahead > LATE_CYCLES * T:
+                    start -= ahead + LATE_CYCLES * T     # the rest is lost, not sprinted
+                    self.lost += -ahead - LATE_CYCLES * T
+                    if self.lost > BEHIND and not self.slow:
                         self.slow = True
-                        self._say(f"tvude sil: the rig runs slower than real time (more than "
-                                  f"{BEHIND * 1e3:.0f} ms behind after {k} cycles); it goes on "
-                                  "slower")
-                    start = time.monotonic() - k * T
+                        self._say(f"tvude sil: the rig runs slower than real time ("
+                                  f"{self.lost * 1e3:.0f} ms lost after {k} cycles); it goes "
+                                  "on slower")
         except BaseException as exc:  # reported by check() in the serving thread
             self._error = exc
             self._stop.set()

@@ -12,7 +12,17 @@ import fw_frames
 import numpy as np
 import pytest
 from fw_fixtures import firmware, robot_and_params, skip_unless
-from fw_rig_driver import ARM, DISARM, RESET, Rig, command, frame, setpoint, summary_fields
+from fw_rig_driver import (
+    ARM,
+    DISARM,
+    RESET,
+    Rig,
+    command,
+    frame,
+    heartbeat,
+    setpoint,
+    summary_fields,
+)
 
 N = 6
 Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]       # the arm's measured position (held still)
@@ -21,6 +31,7 @@ SETPOINT_CYCLES = 5                         # fw_app: 5 ms at 1 kHz
 FEEDBACK_CYCLES = 3                         # fw_app: 3 ms at 1 kHz
 R_SETPOINT_TIMEOUT, R_FEEDBACK_TIMEOUT, R_DRIVE_FAULT, R_NONFINITE, R_STOP, R_ALLOC = (
     0x01, 0x02, 0x04, 0x08, 0x10, 0x40)
+R_HOST_LOST = 0x80
 EV_BAD_FRAME, EV_UNKNOWN_FRAME = 0x100, 0x200
 ENABLE, CMD, FB = fw_frames.ids("enable"), fw_frames.ids("cmd"), fw_frames.ids("fb")
 STOP = fw_frames.bus()[0].stop_id
@@ -113,6 +124,24 @@ def test_setpoint_stream_stopped_holds_within_the_bound(rig):
     rig.send_link(command(ARM))
     _, _, tel = rig.cycle(q=Q, setpoint_q=Q_DES)
     assert tel.state == "TRACKING" and tel.reason == 0
+
+
+def test_only_a_signed_heartbeat_feeds_the_host_watchdog(rig):
+    """A ground station watching beside the host sends unsigned HEARTBEATs: they must not keep
+    an arm whose host died from holding on HOST_LOST (1.5 s without the host's HEARTBEAT)."""
+    from tvude.host import mav
+
+    tracking(rig)
+    rig.heartbeats = False                     # the host stops; the watcher goes on
+    watcher = mav.encoder(None, sysid=255, compid=191)
+    states = []
+    for k in range(1600):
+        if k % 100 == 0:
+            rig.send_link(heartbeat(watcher))
+        states.append(rig.cycle(q=Q, setpoint_q=Q_DES)[2])
+    held = next(i for i, t in enumerate(states) if t.state == "HOLD")
+    assert 1400 <= held <= 1500 and states[held].reason & R_HOST_LOST
+    assert "rejected_unsigned=0" in rig.close()   # ignored, not counted as a refusal
 
 
 def test_feedback_stopped_holds_within_the_bound(rig):

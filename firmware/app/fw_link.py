@@ -201,6 +201,9 @@ class Link:
         if kind == SETPOINT:             # the one of every cycle: nothing more to do here
             return SETPOINT
         if kind < 16:
+            if kind == HEARTBEAT and not self.rx[at + 2] & 1:
+                return OTHER             # an unsigned one (a ground station watching) is not
+                                         # the host's: it must not keep the host watchdog fed
             if kind != OTHER:
                 self.sysid = self.rx[at + 5]
                 self.compid = self.rx[at + 6]

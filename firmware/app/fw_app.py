@@ -135,7 +135,8 @@ class App:
         self.drives = Drives(hw, n, self.q, self.qd)
         self.stats = Stats(PERIOD_US)
         self.ages = FeedbackAges(n)
-        self.stuck = StuckEncoder(n, self.drives.fb_of, self.drives.cmd_of)
+        self.stuck = StuckEncoder(self.drives.fb_of, self.drives.cmd_of, prm.ENC_SHIFT,
+                                  prm.ENC_KB, prm.ENC_A, prm.ENC_VMAX, prm.ENC_DT_MAX)
         self.stuck_joint = -1
         # slices are stored through memoryviews: an array's own slice store allocates a slice
         # object, a memoryview's does not (MP_TYPE_FLAG_SUBSCR_ALLOWS_STACK_SLICE)

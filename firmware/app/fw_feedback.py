@@ -18,21 +18,34 @@ quantum: the smallest step seen on the joint), the encoder is stuck. A step fast
 joint's velocity limit is a glitch: no speed is inferred from it. A joint slower than the
 detectable speed when its encoder sticks (codegen/stuck_encoder.speed_detected) is not
 caught here.
+
+With the firmware's C module, FeedbackAges and StuckEncoder are its tvude.FeedbackAges and
+tvude.StuckEncoder: the same integer arithmetic without bytecode (one call a cycle each; the
+loops here were some 25 000 M7 instructions a cycle). The classes here define them and run
+without the module; state(out) gives either's whole state, so the two are compared cycle by
+cycle (tests/test_firmware_feedback.py).
 """
 
 from array import array
 
-import tvude_params as prm
 from micropython import const
 
 # Position: int32, little endian, from byte 0 of an FB frame; Torque: int16 from byte 0 of a
 # CMD frame (codegen/bus.py LAYOUTS; the codec's unpack_fb reads the same bytes)
 AGE_CAP = const(1 << 20)
+SMALL = const(1 << 29)   # every product the encoder test forms stays below this
+STUCK_ROWS = const(9)    # state(): last, have, dt, dir, tau_ref, v, x, quantum, thr
 
 
-class FeedbackAges:
+def _drives(n):
+    if n < 1 or n > 30:    # a bit mask of them is a small int
+        raise ValueError("drives: 1 to 30")
+    return n
+
+
+class PyFeedbackAges:
     def __init__(self, n):
-        self.n = n
+        self.n = _drives(n)
         self.all = (1 << n) - 1
         self.age = array("i", [AGE_CAP] * n)
         self.oldest = AGE_CAP
@@ -56,18 +69,48 @@ class FeedbackAges:
         self.oldest = oldest
         return oldest
 
+    def state(self, out):
+        """The ages into out[0:n] (an array('i'))."""
+        for j in range(self.n):
+            out[j] = self.age[j]
+
 
 def _torque(b):
     v = b[0] | (b[1] << 8)
     return v - 65536 if v & 0x8000 else v
 
 
-class StuckEncoder:
-    def __init__(self, n, fb_of, cmd_of):
+class PyStuckEncoder:
+    def __init__(self, fb_of, cmd_of, shift, kb, a, vmax, dt_max):
+        """fb_of, cmd_of: each joint's last FB frame (fw_drives record) and its last CMD frame
+        (the torque applied since); shift, kb, a, vmax, dt_max: tvude_params' ENC_*."""
+        n = _drives(len(fb_of))
+        if len(cmd_of) != n:
+            raise ValueError("fb_of, cmd_of: a frame per joint")
+        if len(kb) != n or len(a) != n or len(vmax) != n or len(dt_max) != n:
+            raise ValueError("kb, a, vmax, dt_max: a value per joint")
+        for j in range(n):
+            if len(fb_of[j]) < 4 or len(cmd_of[j]) < 2:
+                raise ValueError("a frame too short for its field")
+        if shift < 0 or shift > 20:
+            raise ValueError("shift: 0 to 20")
+        f = 1 << shift
+        for j in range(n):
+            # the bounds every product of update() keeps within (tvude.StuckEncoder's too)
+            v = vmax[j] * f
+            if kb[j] < 0 or a[j] < 1 or vmax[j] < 1 or dt_max[j] < 1 \
+                    or kb[j] * 65536 + a[j] >= SMALL or a[j] * dt_max[j] >= SMALL \
+                    or dt_max[j] * f >= SMALL or 4 * v * dt_max[j] >= SMALL \
+                    or v * (v // a[j] + 1) >= SMALL:
+                raise ValueError("stuck-encoder constants beyond 32-bit ints")
         self.n = n
-        self.fb_of = fb_of        # each joint's last FB frame (fw_drives record)
-        self.cmd_of = cmd_of      # each joint's last CMD frame: the torque applied since
-        self.f = 1 << prm.ENC_SHIFT
+        self.fb_of = fb_of
+        self.cmd_of = cmd_of
+        self.f = f
+        self.kb = kb
+        self.a = a
+        self.vmax = vmax
+        self.dt_max = dt_max
         self.last = array("i", [0] * n)     # the position bits at the last change
         self.have = bytearray(n)
         self.dt = array("i", [0] * n)       # cycles since the last change
@@ -76,8 +119,8 @@ class StuckEncoder:
         self.v = array("i", [0] * n)        # speed bound, quanta/cycle × f
         self.x = array("i", [0] * n)        # distance it must have gone since, quanta × f
         # the quantum: the smallest step seen; none yet: beyond any distance integrated
-        self.quantum = array("i", [prm.ENC_VMAX[j] * prm.ENC_DT_MAX[j] for j in range(n)])
-        self.thr = array("i", [2 * q * self.f for q in self.quantum])   # two quanta × f
+        self.quantum = array("i", [vmax[j] * dt_max[j] for j in range(n)])
+        self.thr = array("i", [2 * q * f for q in self.quantum])   # two quanta × f
         self.joint = -1           # the joint found stuck (-1: none)
 
     def update(self, seen):
@@ -86,7 +129,7 @@ class StuckEncoder:
         vs = self.v
         last = self.last
         fb_of = self.fb_of
-        dt_max = prm.ENC_DT_MAX
+        dt_max = self.dt_max
         bit = 1
         for j in range(self.n):
             dt = dts[j]
@@ -118,9 +161,9 @@ class StuckEncoder:
 
     def _coast(self, j, v):
         b = self.dir[j] * (self.tau_ref[j] - _torque(self.cmd_of[j]))   # braking, bits
-        a = prm.ENC_A[j]
+        a = self.a[j]
         if b > 0:
-            a += b * prm.ENC_KB[j]
+            a += b * self.kb[j]
         if v > a:
             self.x[j] += v - a // 2
             self.v[j] = v - a
@@ -141,10 +184,28 @@ class StuckEncoder:
         self.x[j] = 0
         self.tau_ref[j] = _torque(self.cmd_of[j])
         v = 0
-        if dt < prm.ENC_DT_MAX[j] and step <= prm.ENC_VMAX[j] * dt:   # else: a glitch
+        if dt < self.dt_max[j] and step <= self.vmax[j] * dt:   # else: a glitch
             # the position is known to a quantum either side: the joint went at least
             # step - quantum (a dither across one edge: nothing)
             f = self.f
             d = step - self.quantum[j]
-            v = (d // dt) * f + ((d % dt) * f) // dt - prm.ENC_A[j] * dt // 2
+            v = (d // dt) * f + ((d % dt) * f) // dt - self.a[j] * dt // 2
         self.v[j] = v if v > 0 else 0
+
+    def state(self, out):
+        """The test's state into out (an array('i') of STUCK_ROWS × n): row by row, last,
+        have, dt, dir, tau_ref, v, x, quantum, thr."""
+        n = self.n
+        rows = (self.last, self.have, self.dt, self.dir, self.tau_ref, self.v, self.x,
+                self.quantum, self.thr)
+        for k in range(STUCK_ROWS):
+            row = rows[k]
+            for j in range(n):
+                out[k * n + j] = row[j]
+
+
+try:
+    from tvude import FeedbackAges, StuckEncoder
+except ImportError:     # the interpreter without the C module
+    FeedbackAges = PyFeedbackAges
+    StuckEncoder = PyStuckEncoder

@@ -85,15 +85,16 @@ class PyStuckEncoder:
         """fb_of, cmd_of: each joint's last FB frame (fw_drives record) and its last CMD frame
         (the torque applied since); shift, kb, a, vmax, dt_max: tvude_params' ENC_*."""
         n = _drives(len(fb_of))
-        if len(cmd_of) != n:
-            raise ValueError("fb_of, cmd_of: a frame per joint")
         if len(kb) != n or len(a) != n or len(vmax) != n or len(dt_max) != n:
             raise ValueError("kb, a, vmax, dt_max: a value per joint")
-        for j in range(n):
-            if len(fb_of[j]) < 4 or len(cmd_of[j]) < 2:
-                raise ValueError("a frame too short for its field")
         if shift < 0 or shift > 20:
             raise ValueError("shift: 0 to 20")
+        for frames, least in ((fb_of, 4), (cmd_of, 2)):
+            if len(frames) != n:
+                raise ValueError("fb_of, cmd_of: a frame per joint")
+            for b in frames:
+                if len(b) < least:
+                    raise ValueError("a frame too short for its field")
         f = 1 << shift
         for j in range(n):
             # the bounds every product of update() keeps within (tvude.StuckEncoder's too)

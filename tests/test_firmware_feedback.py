@@ -1,7 +1,7 @@
 """The firmware's feedback supervision (fw_feedback) in its two forms, cycle by cycle: the C
-module's tvude.FeedbackAges and tvude.StuckEncoder (the unix firmware) against the Python twins
-PyFeedbackAges and PyStuckEncoder, in the same interpreter and under the plain unix MicroPython
-(no C module, where the twins are the ones fw_feedback gives). Scripted feedback (seeded):
+module's tvude.Feedback (the unix firmware) against its Python twin PyFeedback (FeedbackAges,
+then StuckEncoder), in the same interpreter and under the plain unix MicroPython
+(no C module, where the twin is the one fw_feedback gives). Scripted feedback (seeded):
 joints at rest, creeping a quantum at a time, moving, braking under commanded torque, frozen
 encoders, glitches, a position wrapping past the int32 range, dithering, frames missing for a
 cycle or for a while; for the default arm's constants at two rates and for small ones that
@@ -28,6 +28,7 @@ SCRIPT = """
 import sys
 from array import array
 import fw_feedback as ff
+FB, CMD = FB_LEN_, CMD_LEN_
 
 def run(path):
     with open(path, 'rb') as fh:
@@ -41,18 +42,17 @@ def run(path):
     for k in range(4):
         consts.append(array('i', [i32(at + 4 * j) for j in range(n)]))
         at += 4 * n
-    fb_all = bytearray(n * %(FB)d)
-    cmd_all = bytearray(n * %(CMD)d)
+    fb_all = bytearray(n * FB)
+    cmd_all = bytearray(n * CMD)
     fv = memoryview(fb_all)
     cv = memoryview(cmd_all)
-    fb_of = tuple(fv[j * %(FB)d:(j + 1) * %(FB)d] for j in range(n))
-    cmd_of = tuple(cv[j * %(CMD)d:(j + 1) * %(CMD)d] for j in range(n))
-    impls = [(ff.FeedbackAges(n), ff.StuckEncoder(fb_of, cmd_of, shift, *consts))]
-    if ff.StuckEncoder is not ff.PyStuckEncoder:    # and the twins beside the C module's
-        impls.append((ff.PyFeedbackAges(n), ff.PyStuckEncoder(fb_of, cmd_of, shift, *consts)))
+    fb_of = tuple(fv[j * FB:(j + 1) * FB] for j in range(n))
+    cmd_of = tuple(cv[j * CMD:(j + 1) * CMD] for j in range(n))
+    impls = [ff.Feedback(fb_of, cmd_of, shift, *consts)]
+    if ff.Feedback is not ff.PyFeedback:        # and the twin beside the C module's
+        impls.append(ff.PyFeedback(fb_of, cmd_of, shift, *consts))
     print('IMPL', 'C' if len(impls) == 2 else 'PY')
-    ages_out = array('i', [0] * n)
-    enc_out = array('i', [0] * (ff.STUCK_ROWS * n))
+    out = array('i', [0] * (ff.ROWS * n))
     rec = 4 + 6 * n
     for k in range(cycles):
         r = at + k * rec
@@ -61,13 +61,10 @@ def run(path):
             fb_of[j][0:4] = blob[r + 4 + 4 * j:r + 8 + 4 * j]
             cmd_of[j][0:2] = blob[r + 4 + 4 * n + 2 * j:r + 6 + 4 * n + 2 * j]
         lines = []
-        for ages, enc in impls:
-            oldest = ages.update(seen)
-            stuck = enc.update(seen)
-            ages.state(ages_out)
-            enc.state(enc_out)
-            lines.append(' '.join(str(x) for x in [oldest, ages.oldest, stuck, enc.joint]
-                                  + list(ages_out) + list(enc_out)))
+        for fb in impls:
+            oldest = fb.update(seen)
+            fb.state(out)
+            lines.append(' '.join(str(x) for x in [oldest, fb.oldest, fb.stuck] + list(out)))
         if len(lines) == 2 and lines[0] != lines[1]:
             print('MISMATCH', k, '|', lines[0], '|', lines[1])
             return
@@ -75,7 +72,7 @@ def run(path):
 
 def bad(*args):
     out = []
-    for cls in (ff.StuckEncoder, ff.PyStuckEncoder):
+    for cls in (ff.Feedback, ff.PyFeedback):
         try:
             cls(*args)
             out.append('accepted')
@@ -98,7 +95,7 @@ if sys.argv[1] == 'bad':
     bad(f6, tuple(bytearray(1) for _ in range(6)), 4, one, one, one, one)   # frame too short
 else:
     run(sys.argv[1])
-""" % {"FB": FB_LEN, "CMD": CMD_LEN}
+""".replace("FB_LEN_", str(FB_LEN)).replace("CMD_LEN_", str(CMD_LEN))
 
 
 def _constants(rate: float) -> dict:
@@ -167,8 +164,9 @@ def _script_feedback(c: dict, cycles: int, seed: int) -> tuple[np.ndarray, ...]:
             if rng.random() > 0.08:
                 mask |= 1 << j
         seen[k] = mask
-    for j, start in ((1, cycles // 3), (4, cycles // 2)):    # a drive silent for a while
-        for k in range(start, start + 40):
+    for j in range(N):                                       # each drive silent for a while
+        start = cycles * (j + 1) // (N + 2)
+        for k in range(start, start + (40 if j in (1, 4) else 3 + 2 * j)):
             seen[k] &= ~(1 << j)
     pos = ((pos + 2**31) % 2**32) - 2**31                    # the int32 the frame carries
     return seen, pos, tau
@@ -224,15 +222,15 @@ def test_the_c_module_and_the_python_twin_agree_cycle_by_cycle(micropython, plai
     shutil.copyfile(APP / "fw_feedback.py", tmp_path / "fw_feedback.py")
     portable = _run(plain, tmp_path, "seq.bin")
     assert portable[0] == "IMPL PY"
-    for a, b in zip(native[1:], portable[1:]):
-        assert a == b, (a, b)
     assert len(portable) == len(native)
+    for a, b in zip(native[1:], portable[1:], strict=True):
+        assert a == b, (a, b)
     # the script reached what it is for: every joint moved (its quantum learned below the
     # initial bound), coasted (a speed bound), went unseen past the watchdog's bound; and
     # stuck encoders were reported, more than once and on more than one joint
     rows = np.array([[int(x) for x in line.split()[2:]] for line in native[1:]])
-    oldest, stuck, ages, enc = rows[:, 0], rows[:, 2], rows[:, 4:4 + N], rows[:, 4 + N:]
-    v, quantum = enc[:, 5 * N:6 * N], enc[:, 7 * N:8 * N]
+    oldest, stuck, state = rows[:, 0], rows[:, 2], rows[:, 3:]
+    ages, v, quantum = state[:, :N], state[:, 6 * N:7 * N], state[:, 8 * N:9 * N]
     assert (v > 0).any(axis=0).all()
     assert (quantum[-1] < np.asarray(c["ENC_VMAX"]) * np.asarray(c["ENC_DT_MAX"])).all()
     assert (ages.max(axis=0) >= 3).all() and oldest.max() >= 40

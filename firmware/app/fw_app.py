@@ -17,9 +17,9 @@ HOLD holds the last good setpoint (zero velocity and acceleration: the core's gr
 compensation and damping act); a drive's feedback missing for FEEDBACK_LOST_MS in HOLD is a
 FAULT. A drive fault bit, a STOP frame, or a non-finite value is a FAULT, latched until RESET;
 the torques are then the core's safe state (gravity compensation with damping), zero after a
-STOP. A stuck encoder (fw_feedback.StuckEncoder) is a FAULT with the drives disabled: the loop
-is open, so their holding brakes hold the arm instead of torques computed from a frozen
-position.
+STOP. A stuck encoder (fw_feedback.StuckEncoder; in C, tvude.Feedback) is a FAULT with the
+drives disabled: the loop is open, so their holding brakes hold the arm instead of torques
+computed from a frozen position.
 """
 
 import gc
@@ -31,7 +31,7 @@ import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
 from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control, all_finite
 from fw_drives import Drives
-from fw_feedback import FeedbackAges, StuckEncoder
+from fw_feedback import Feedback
 from fw_link import (
     BAD,
     COMMAND,
@@ -134,9 +134,8 @@ class App:
         self.control = Control(n)
         self.drives = Drives(hw, n, self.q, self.qd)
         self.stats = Stats(PERIOD_US)
-        self.ages = FeedbackAges(n)
-        self.stuck = StuckEncoder(self.drives.fb_of, self.drives.cmd_of, prm.ENC_SHIFT,
-                                  prm.ENC_KB, prm.ENC_A, prm.ENC_VMAX, prm.ENC_DT_MAX)
+        self.feedback = Feedback(self.drives.fb_of, self.drives.cmd_of, prm.ENC_SHIFT,
+                                 prm.ENC_KB, prm.ENC_A, prm.ENC_VMAX, prm.ENC_DT_MAX)
         self.stuck_joint = -1
         # slices are stored through memoryviews: an array's own slice store allocates a slice
         # object, a memoryview's does not (MP_TYPE_FLAG_SUBSCR_ALLOWS_STACK_SLICE)
@@ -368,9 +367,9 @@ class App:
     def _ages(self):
         """Before the link is read: the oldest drive's feedback age, cycles since a setpoint;
         the stuck-encoder test on this cycle's frames."""
-        seen = self.drives.seen()
-        self.fb_age = self.ages.update(seen)
-        self.stuck_joint = self.stuck.update(seen)
+        feedback = self.feedback
+        self.fb_age = feedback.update(self.drives.seen())
+        self.stuck_joint = feedback.stuck
         if self.sp_age < AGE_CAP:
             self.sp_age += 1
         if self.host_age < AGE_CAP:

@@ -19,11 +19,11 @@ joint's velocity limit is a glitch: no speed is inferred from it. A joint slower
 detectable speed when its encoder sticks (codegen/stuck_encoder.speed_detected) is not
 caught here.
 
-With the firmware's C module, FeedbackAges and StuckEncoder are its tvude.FeedbackAges and
-tvude.StuckEncoder: the same integer arithmetic without bytecode (one call a cycle each; the
-loops here were some 25 000 M7 instructions a cycle). The classes here define them and run
-without the module; state(out) gives either's whole state, so the two are compared cycle by
-cycle (tests/test_firmware_feedback.py).
+The firmware uses both through Feedback: with the firmware's C module it is tvude.Feedback,
+the same integer arithmetic in one call a cycle without bytecode (the loops here were some
+22 000 M7 instructions a cycle); PyFeedback, its twin here, defines it and runs without the
+module. state(out) gives either's whole state, so the two are compared cycle by cycle
+(tests/test_firmware_feedback.py).
 """
 
 from array import array
@@ -34,7 +34,7 @@ from micropython import const
 # CMD frame (codegen/bus.py LAYOUTS; the codec's unpack_fb reads the same bytes)
 AGE_CAP = const(1 << 20)
 SMALL = const(1 << 29)   # every product the encoder test forms stays below this
-STUCK_ROWS = const(9)    # state(): last, have, dt, dir, tau_ref, v, x, quantum, thr
+ROWS = const(10)         # state(): age, last, have, dt, dir, tau_ref, v, x, quantum, thr
 
 
 def _drives(n):
@@ -43,7 +43,7 @@ def _drives(n):
     return n
 
 
-class PyFeedbackAges:
+class FeedbackAges:
     def __init__(self, n):
         self.n = _drives(n)
         self.all = (1 << n) - 1
@@ -69,10 +69,6 @@ class PyFeedbackAges:
         self.oldest = oldest
         return oldest
 
-    def state(self, out):
-        """The ages into out[0:n] (an array('i'))."""
-        for j in range(self.n):
-            out[j] = self.age[j]
 
 
 def _torque(b):
@@ -80,7 +76,7 @@ def _torque(b):
     return v - 65536 if v & 0x8000 else v
 
 
-class PyStuckEncoder:
+class StuckEncoder:
     def __init__(self, fb_of, cmd_of, shift, kb, a, vmax, dt_max):
         """fb_of, cmd_of: each joint's last FB frame (fw_drives record) and its last CMD frame
         (the torque applied since); shift, kb, a, vmax, dt_max: tvude_params' ENC_*."""
@@ -97,7 +93,7 @@ class PyStuckEncoder:
                     raise ValueError("a frame too short for its field")
         f = 1 << shift
         for j in range(n):
-            # the bounds every product of update() keeps within (tvude.StuckEncoder's too)
+            # the bounds every product of update() keeps within (tvude.Feedback's too)
             v = vmax[j] * f
             if kb[j] < 0 or a[j] < 1 or vmax[j] < 1 or dt_max[j] < 1 \
                     or kb[j] * 65536 + a[j] >= SMALL or a[j] * dt_max[j] >= SMALL \
@@ -193,20 +189,38 @@ class PyStuckEncoder:
             v = (d // dt) * f + ((d % dt) * f) // dt - self.a[j] * dt // 2
         self.v[j] = v if v > 0 else 0
 
+
+
+class PyFeedback:
+    """Feedback(fb_of, cmd_of, shift, kb, a, vmax, dt_max): update(seen) -> the oldest age,
+    and `stuck`: the joint found stuck in that cycle (-1: none). See StuckEncoder."""
+
+    def __init__(self, fb_of, cmd_of, shift, kb, a, vmax, dt_max):
+        self.encoders = StuckEncoder(fb_of, cmd_of, shift, kb, a, vmax, dt_max)
+        self.n = self.encoders.n
+        self.ages = FeedbackAges(self.n)
+        self.oldest = self.ages.oldest
+        self.stuck = -1
+
+    def update(self, seen):
+        self.oldest = self.ages.update(seen)
+        self.stuck = self.encoders.update(seen)
+        return self.oldest
+
     def state(self, out):
-        """The test's state into out (an array('i') of STUCK_ROWS × n): row by row, last,
-        have, dt, dir, tau_ref, v, x, quantum, thr."""
+        """The whole state into out (an array('i') of ROWS × n), row by row: age, last, have,
+        dt, dir, tau_ref, v, x, quantum, thr."""
         n = self.n
-        rows = (self.last, self.have, self.dt, self.dir, self.tau_ref, self.v, self.x,
-                self.quantum, self.thr)
-        for k in range(STUCK_ROWS):
+        e = self.encoders
+        rows = (self.ages.age, e.last, e.have, e.dt, e.dir, e.tau_ref, e.v, e.x, e.quantum,
+                e.thr)
+        for k in range(ROWS):
             row = rows[k]
             for j in range(n):
                 out[k * n + j] = row[j]
 
 
 try:
-    from tvude import FeedbackAges, StuckEncoder
+    from tvude import Feedback
 except ImportError:     # the interpreter without the C module
-    FeedbackAges = PyFeedbackAges
-    StuckEncoder = PyStuckEncoder
+    Feedback = PyFeedback

@@ -646,143 +646,42 @@ MP_DEFINE_CONST_OBJ_TYPE(
     locals_dict, &tvude_stats_locals_dict
     );
 
-// Each drive's feedback, supervised in C: FeedbackAges and StuckEncoder, as fw_feedback's
-// PyFeedbackAges and PyStuckEncoder (the Python twins, kept for the interpreter without this
-// module, define them: the same integer arithmetic, reports and order). The bytecode of the
-// per-joint loops was some 25 000 M7 instructions a cycle; one call each is a few hundred.
+// Each drive's feedback, supervised in C: Feedback, as fw_feedback's PyFeedback (its Python
+// twin, FeedbackAges then StuckEncoder, kept for the interpreter without this module, defines
+// it: the same integer arithmetic, reports and order). Their per-joint bytecode was some
+// 22 000 M7 instructions a cycle; this is one call.
 #define TVUDE_AGE_CAP (1 << 20)
 #define TVUDE_MAX_DRIVES 30 // a bit mask of them is a small int
 #define TVUDE_SMALL (1 << 29) // every product the encoder test forms stays below this
 
-static size_t tvude_drive_count(mp_int_t n) {
-    if (n < 1 || n > TVUDE_MAX_DRIVES) {
-        mp_raise_ValueError(MP_ERROR_TEXT("drives: 1 to 30"));
-    }
-    return (size_t)n;
-}
-
-// The int32 values of an array('i') to write; *len gets their count.
-static int32_t *tvude_int32s_out(mp_obj_t obj, size_t *len) {
-    mp_buffer_info_t info;
-    mp_get_buffer_raise(obj, &info, MP_BUFFER_WRITE);
-    if (info.typecode != 'i') {
-        mp_raise_ValueError(MP_ERROR_TEXT("expected array('i')"));
-    }
-    *len = info.len / sizeof(int32_t);
-    return (int32_t *)info.buf;
-}
-
-// FeedbackAges(n): update(seen) -> the oldest age (seen: the drives whose feedback came this
-// cycle, a bit mask); read-only n, oldest; state(out): the ages into out[0:n] (array('i')).
-typedef struct _tvude_ages_obj_t {
-    mp_obj_base_t base;
-    size_t n;
-    mp_int_t oldest;
-    int32_t age[];
-} tvude_ages_obj_t;
-
-static mp_obj_t tvude_ages_make_new(const mp_obj_type_t *type, size_t n_args, size_t n_kw,
-    const mp_obj_t *args) {
-    mp_arg_check_num(n_args, n_kw, 1, 1, false);
-    size_t n = tvude_drive_count(mp_obj_get_int(args[0]));
-    tvude_ages_obj_t *self = mp_obj_malloc_var(tvude_ages_obj_t, age, int32_t, n, type);
-    self->n = n;
-    for (size_t j = 0; j < n; ++j) {
-        self->age[j] = TVUDE_AGE_CAP;
-    }
-    self->oldest = TVUDE_AGE_CAP;
-    return MP_OBJ_FROM_PTR(self);
-}
-
-static mp_obj_t tvude_ages_update(mp_obj_t self_in, mp_obj_t seen_in) {
-    tvude_ages_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    mp_uint_t seen = (mp_uint_t)mp_obj_get_int(seen_in);
-    int32_t oldest = 0;
-    for (size_t j = 0; j < self->n; ++j) {
-        int32_t a = 0;
-        if (!((seen >> j) & 1)) {
-            a = self->age[j];
-            if (a < TVUDE_AGE_CAP) {
-                a += 1;
-            }
-        }
-        self->age[j] = a;
-        if (a > oldest) {
-            oldest = a;
-        }
-    }
-    self->oldest = oldest;
-    return MP_OBJ_NEW_SMALL_INT(oldest);
-}
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_ages_update_obj, tvude_ages_update);
-
-static mp_obj_t tvude_ages_state(mp_obj_t self_in, mp_obj_t out_in) {
-    tvude_ages_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    size_t len;
-    int32_t *out = tvude_int32s_out(out_in, &len);
-    if (len < self->n) {
-        mp_raise_ValueError(MP_ERROR_TEXT("out: array('i') of n"));
-    }
-    memcpy(out, self->age, self->n * sizeof(int32_t));
-    return mp_const_none;
-}
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_ages_state_obj, tvude_ages_state);
-
-static void tvude_ages_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
-    tvude_ages_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    if (dest[0] != MP_OBJ_NULL) {
-        return; // read-only
-    }
-    if (attr == MP_QSTR_oldest) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->oldest);
-    } else if (attr == MP_QSTR_n) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->n);
-    } else {
-        dest[1] = MP_OBJ_SENTINEL; // the methods, from the locals dict
-    }
-}
-
-static const mp_rom_map_elem_t tvude_ages_locals_dict_table[] = {
-    { MP_ROM_QSTR(MP_QSTR_update), MP_ROM_PTR(&tvude_ages_update_obj) },
-    { MP_ROM_QSTR(MP_QSTR_state), MP_ROM_PTR(&tvude_ages_state_obj) },
-};
-static MP_DEFINE_CONST_DICT(tvude_ages_locals_dict, tvude_ages_locals_dict_table);
-
-MP_DEFINE_CONST_OBJ_TYPE(
-    tvude_type_FeedbackAges,
-    MP_QSTR_FeedbackAges,
-    MP_TYPE_FLAG_NONE,
-    make_new, tvude_ages_make_new,
-    attr, tvude_ages_attr,
-    locals_dict, &tvude_ages_locals_dict
-    );
-
-// StuckEncoder(fb_of, cmd_of, shift, kb, a, vmax, dt_max): fb_of, cmd_of: each joint's last
+// Feedback(fb_of, cmd_of, shift, kb, a, vmax, dt_max): fb_of, cmd_of: each joint's last
 // feedback and command frame (tuples of buffers; the position is the int32 at byte 0 of the
 // first, the torque bits the int16 at byte 0 of the second); the constants as tvude_params'
-// ENC_* (array('i') of a value per joint; codegen/stuck_encoder.py). update(seen) -> the first
-// joint found stuck, or -1; read-only n, joint (the last found, -1: none); state(out): the
-// test's state, 9 rows of n into array('i'): last, have, dt, dir, tau_ref, v, x, quantum, thr.
+// ENC_* (array('i') of a value per joint; codegen/stuck_encoder.py). update(seen) -> the
+// oldest feedback age (seen: the joints whose feedback came this cycle, a bit mask), and the
+// joint found stuck in read-only `stuck` (-1: none); read-only n, oldest; state(out): 10 rows
+// of n into array('i'): age, last, have, dt, dir, tau_ref, v, x, quantum, thr.
 // The frames' buffers are read through pointers taken here, as a memoryview does: they must
 // not be resized (the firmware's never are); the tuples are kept, and the buffers with them.
 typedef struct _tvude_enc_t {
     const uint8_t *fb, *cmd;
     int32_t kb, a, vmax, dt_max; // the arm's constants
-    int32_t last, have, dt, dir, tau_ref, v, x, quantum, thr; // the rows of state()
+    int32_t age, last, have, dt, dir, tau_ref, v, x, quantum, thr; // the rows of state()
 } tvude_enc_t;
-#define TVUDE_STUCK_ROWS 9
+#define TVUDE_FEEDBACK_ROWS 10
 
-typedef struct _tvude_stuck_obj_t {
+typedef struct _tvude_feedback_obj_t {
     mp_obj_base_t base;
     mp_obj_t fb_of, cmd_of;
     size_t n;
     int32_t f;
-    mp_int_t joint;
+    mp_int_t oldest, stuck;
     tvude_enc_t enc[];
-} tvude_stuck_obj_t;
+} tvude_feedback_obj_t;
 
 // the frames of a tuple of n buffers of at least `least` bytes, into enc[j].fb (or .cmd)
-static void tvude_stuck_frames(tvude_stuck_obj_t *self, mp_obj_t of, size_t least, bool cmd) {
+static void tvude_feedback_frames(tvude_feedback_obj_t *self, mp_obj_t of, size_t least,
+    bool cmd) {
     size_t count, len;
     mp_obj_t *items;
     mp_obj_get_array(of, &count, &items);
@@ -802,11 +701,14 @@ static void tvude_stuck_frames(tvude_stuck_obj_t *self, mp_obj_t of, size_t leas
     }
 }
 
-static mp_obj_t tvude_stuck_make_new(const mp_obj_type_t *type, size_t n_args, size_t n_kw,
-    const mp_obj_t *args) {
+static mp_obj_t tvude_feedback_make_new(const mp_obj_type_t *type, size_t n_args,
+    size_t n_kw, const mp_obj_t *args) {
     mp_arg_check_num(n_args, n_kw, 7, 7, false);
-    size_t n = tvude_drive_count(mp_obj_get_int(mp_obj_len(args[0])));
-    mp_int_t shift = mp_obj_get_int(args[2]);
+    mp_int_t n_in = mp_obj_get_int(mp_obj_len(args[0]));
+    if (n_in < 1 || n_in > TVUDE_MAX_DRIVES) {
+        mp_raise_ValueError(MP_ERROR_TEXT("drives: 1 to 30"));
+    }
+    size_t n = (size_t)n_in;
     const int32_t *c[4];
     for (size_t k = 0; k < 4; ++k) {
         size_t len;
@@ -815,22 +717,25 @@ static mp_obj_t tvude_stuck_make_new(const mp_obj_type_t *type, size_t n_args, s
             mp_raise_ValueError(MP_ERROR_TEXT("kb, a, vmax, dt_max: a value per joint"));
         }
     }
+    mp_int_t shift = mp_obj_get_int(args[2]);
     if (shift < 0 || shift > 20) {
         mp_raise_ValueError(MP_ERROR_TEXT("shift: 0 to 20"));
     }
-    tvude_stuck_obj_t *self = mp_obj_malloc_var(tvude_stuck_obj_t, enc, tvude_enc_t, n, type);
+    tvude_feedback_obj_t *self = mp_obj_malloc_var(tvude_feedback_obj_t, enc, tvude_enc_t, n,
+        type);
     self->n = n;
     self->f = (int32_t)1 << shift;
-    self->joint = -1;
+    self->oldest = TVUDE_AGE_CAP;
+    self->stuck = -1;
     self->fb_of = args[0];
     self->cmd_of = args[1];
-    tvude_stuck_frames(self, args[0], 4, false);
-    tvude_stuck_frames(self, args[1], 2, true);
+    tvude_feedback_frames(self, args[0], 4, false);
+    tvude_feedback_frames(self, args[1], 2, true);
     const int64_t f = self->f;
     for (size_t j = 0; j < n; ++j) {
         tvude_enc_t *e = &self->enc[j];
         const int64_t kb = c[0][j], a = c[1][j], vmax = c[2][j], dt_max = c[3][j];
-        // the bounds every product of update() keeps within (PyStuckEncoder checks the same)
+        // the bounds every product of update() keeps within (fw_feedback checks the same)
         if (kb < 0 || a < 1 || vmax < 1 || dt_max < 1 || kb * 65536 + a >= TVUDE_SMALL
             || a * dt_max >= TVUDE_SMALL || dt_max * f >= TVUDE_SMALL
             || 4 * vmax * dt_max * f >= TVUDE_SMALL
@@ -841,6 +746,7 @@ static mp_obj_t tvude_stuck_make_new(const mp_obj_type_t *type, size_t n_args, s
         e->a = (int32_t)a;
         e->vmax = (int32_t)vmax;
         e->dt_max = (int32_t)dt_max;
+        e->age = TVUDE_AGE_CAP;
         e->last = e->have = e->dt = e->dir = e->tau_ref = e->v = e->x = 0;
         e->quantum = (int32_t)(vmax * dt_max);
         e->thr = 2 * e->quantum * self->f;
@@ -849,7 +755,7 @@ static mp_obj_t tvude_stuck_make_new(const mp_obj_type_t *type, size_t n_args, s
 }
 
 static int32_t tvude_enc_torque(const tvude_enc_t *e) {
-    return (int32_t)tvude_field(e->cmd, 2, true);
+    return (int16_t)((uint16_t)e->cmd[0] | (uint16_t)e->cmd[1] << 8);
 }
 
 // a cycle without a change of the bits: the distance it must at least have gone since, at the
@@ -894,11 +800,29 @@ static void tvude_enc_moved(tvude_enc_t *e, int32_t raw, int32_t f) {
     e->v = v > 0 ? v : 0;
 }
 
-static mp_obj_t tvude_stuck_update(mp_obj_t self_in, mp_obj_t seen_in) {
-    tvude_stuck_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    mp_uint_t seen = (mp_uint_t)mp_obj_get_int(seen_in);
-    for (size_t j = 0; j < self->n; ++j) {
-        tvude_enc_t *e = &self->enc[j];
+static mp_obj_t tvude_feedback_update(mp_obj_t self_in, mp_obj_t seen_in) {
+    tvude_feedback_obj_t *self = MP_OBJ_TO_PTR(self_in);
+    const mp_uint_t seen = (mp_uint_t)mp_obj_get_int(seen_in);
+    const size_t n = self->n;
+    tvude_enc_t *enc = self->enc;
+    int32_t oldest = 0;
+    for (size_t j = 0; j < n; ++j) { // the ages
+        int32_t a = 0;
+        if (!((seen >> j) & 1)) {
+            a = enc[j].age;
+            if (a < TVUDE_AGE_CAP) {
+                a += 1;
+            }
+        }
+        enc[j].age = a;
+        if (a > oldest) {
+            oldest = a;
+        }
+    }
+    self->oldest = oldest;
+    self->stuck = -1;
+    for (size_t j = 0; j < n; ++j) { // the encoders
+        tvude_enc_t *e = &enc[j];
         if (e->dt < e->dt_max) {
             e->dt += 1;
         }
@@ -908,7 +832,9 @@ static mp_obj_t tvude_stuck_update(mp_obj_t self_in, mp_obj_t seen_in) {
         if (!((seen >> j) & 1)) {
             continue;
         }
-        int32_t raw = (int32_t)tvude_field(e->fb, 4, true);
+        const uint8_t *b = e->fb;
+        int32_t raw = (int32_t)((uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16
+            | (uint32_t)b[3] << 24);
         if (raw != e->last) {
             if (e->have) {
                 tvude_enc_moved(e, raw, self->f);
@@ -918,42 +844,47 @@ static mp_obj_t tvude_stuck_update(mp_obj_t self_in, mp_obj_t seen_in) {
                 e->dt = 0;
             }
         } else if (e->x >= e->thr) {
-            self->joint = (mp_int_t)j;
+            self->stuck = (mp_int_t)j;
             e->v = 0; // reported once (the FAULT latches): a RESET starts afresh
             e->x = 0;
-            return MP_OBJ_NEW_SMALL_INT(j);
+            break; // the joints after it wait for the next cycle, as in the twin
         }
     }
-    return MP_OBJ_NEW_SMALL_INT(-1);
+    return MP_OBJ_NEW_SMALL_INT(oldest);
 }
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_stuck_update_obj, tvude_stuck_update);
+static MP_DEFINE_CONST_FUN_OBJ_2(tvude_feedback_update_obj, tvude_feedback_update);
 
-static mp_obj_t tvude_stuck_state(mp_obj_t self_in, mp_obj_t out_in) {
-    tvude_stuck_obj_t *self = MP_OBJ_TO_PTR(self_in);
+static mp_obj_t tvude_feedback_state(mp_obj_t self_in, mp_obj_t out_in) {
+    tvude_feedback_obj_t *self = MP_OBJ_TO_PTR(self_in);
     size_t len, n = self->n;
-    int32_t *out = tvude_int32s_out(out_in, &len);
-    if (len < TVUDE_STUCK_ROWS * n) {
-        mp_raise_ValueError(MP_ERROR_TEXT("out: array('i') of 9 n"));
+    mp_buffer_info_t info;
+    mp_get_buffer_raise(out_in, &info, MP_BUFFER_WRITE);
+    len = info.len / sizeof(int32_t);
+    if (info.typecode != 'i' || len < TVUDE_FEEDBACK_ROWS * n) {
+        mp_raise_ValueError(MP_ERROR_TEXT("out: array('i') of 10 n"));
     }
+    int32_t *out = (int32_t *)info.buf;
     for (size_t j = 0; j < n; ++j) {
         const tvude_enc_t *e = &self->enc[j];
-        const int32_t row[TVUDE_STUCK_ROWS] = { e->last, e->have, e->dt, e->dir, e->tau_ref,
-                                                e->v, e->x, e->quantum, e->thr };
-        for (size_t k = 0; k < TVUDE_STUCK_ROWS; ++k) {
+        const int32_t row[TVUDE_FEEDBACK_ROWS] = { e->age, e->last, e->have, e->dt, e->dir,
+                                                   e->tau_ref, e->v, e->x, e->quantum, e->thr };
+        for (size_t k = 0; k < TVUDE_FEEDBACK_ROWS; ++k) {
             out[k * n + j] = row[k];
         }
     }
     return mp_const_none;
 }
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_stuck_state_obj, tvude_stuck_state);
+static MP_DEFINE_CONST_FUN_OBJ_2(tvude_feedback_state_obj, tvude_feedback_state);
 
-static void tvude_stuck_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
-    tvude_stuck_obj_t *self = MP_OBJ_TO_PTR(self_in);
+static void tvude_feedback_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
+    tvude_feedback_obj_t *self = MP_OBJ_TO_PTR(self_in);
     if (dest[0] != MP_OBJ_NULL) {
         return; // read-only
     }
-    if (attr == MP_QSTR_joint) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->joint);
+    if (attr == MP_QSTR_stuck) {
+        dest[0] = MP_OBJ_NEW_SMALL_INT(self->stuck);
+    } else if (attr == MP_QSTR_oldest) {
+        dest[0] = MP_OBJ_NEW_SMALL_INT(self->oldest);
     } else if (attr == MP_QSTR_n) {
         dest[0] = MP_OBJ_NEW_SMALL_INT(self->n);
     } else {
@@ -961,19 +892,19 @@ static void tvude_stuck_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
     }
 }
 
-static const mp_rom_map_elem_t tvude_stuck_locals_dict_table[] = {
-    { MP_ROM_QSTR(MP_QSTR_update), MP_ROM_PTR(&tvude_stuck_update_obj) },
-    { MP_ROM_QSTR(MP_QSTR_state), MP_ROM_PTR(&tvude_stuck_state_obj) },
+static const mp_rom_map_elem_t tvude_feedback_locals_dict_table[] = {
+    { MP_ROM_QSTR(MP_QSTR_update), MP_ROM_PTR(&tvude_feedback_update_obj) },
+    { MP_ROM_QSTR(MP_QSTR_state), MP_ROM_PTR(&tvude_feedback_state_obj) },
 };
-static MP_DEFINE_CONST_DICT(tvude_stuck_locals_dict, tvude_stuck_locals_dict_table);
+static MP_DEFINE_CONST_DICT(tvude_feedback_locals_dict, tvude_feedback_locals_dict_table);
 
 MP_DEFINE_CONST_OBJ_TYPE(
-    tvude_type_StuckEncoder,
-    MP_QSTR_StuckEncoder,
+    tvude_type_Feedback,
+    MP_QSTR_Feedback,
     MP_TYPE_FLAG_NONE,
-    make_new, tvude_stuck_make_new,
-    attr, tvude_stuck_attr,
-    locals_dict, &tvude_stuck_locals_dict
+    make_new, tvude_feedback_make_new,
+    attr, tvude_feedback_attr,
+    locals_dict, &tvude_feedback_locals_dict
     );
 
 // all_finite(arr) -> bool: no NaN or Inf in arr
@@ -1012,8 +943,7 @@ static const mp_rom_map_elem_t tvude_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR___name__), MP_ROM_QSTR(MP_QSTR_tvude) },
     { MP_ROM_QSTR(MP_QSTR_Controller), MP_ROM_PTR(&tvude_type_Controller) },
     { MP_ROM_QSTR(MP_QSTR_Stats), MP_ROM_PTR(&tvude_type_Stats) },
-    { MP_ROM_QSTR(MP_QSTR_FeedbackAges), MP_ROM_PTR(&tvude_type_FeedbackAges) },
-    { MP_ROM_QSTR(MP_QSTR_StuckEncoder), MP_ROM_PTR(&tvude_type_StuckEncoder) },
+    { MP_ROM_QSTR(MP_QSTR_Feedback), MP_ROM_PTR(&tvude_type_Feedback) },
     { MP_ROM_QSTR(MP_QSTR_fx_load), MP_ROM_PTR(&tvude_fx_load_obj) },
     { MP_ROM_QSTR(MP_QSTR_fx_store), MP_ROM_PTR(&tvude_fx_store_obj) },
     { MP_ROM_QSTR(MP_QSTR_fx_unpack), MP_ROM_PTR(&tvude_fx_unpack_obj) },

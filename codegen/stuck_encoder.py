@@ -1,5 +1,6 @@
-"""The constants of the firmware's stuck-encoder test (firmware/app/fw_feedback.py), from the
-arm's inertia, torque and velocity limits, the control rate and the bus scales.
+"""The constants of the firmware's stuck-encoder test (firmware/app/fw_feedback.py; in C,
+tvude.Feedback in firmware/usermod/modtvude.c), from the arm's inertia, torque and velocity
+limits, the control rate and the bus scales.
 
 The test: joint j's position bits changed last at speed v (the step over the cycles it took).
 A healthy joint cannot stop within less than v²/(2 a), a its largest possible deceleration;
@@ -23,7 +24,10 @@ import numpy as np
 
 OTHER_FRACTION = 0.1  # of τ_max,j: the torque the firmware does not command, allowed for
 POSES = 512           # poses sampled for max (M⁻¹)_jj (and q = 0), seeded: deterministic
-SMALL_INT = 1 << 29   # every product the firmware forms stays below this (a 32-bit small int)
+# every product the firmware forms stays below this (a 32-bit small int; the C twin computes
+# in int32): both refuse constants beyond it, and those from constants() never are (the
+# distance integrated, at most v (v / a + 1) with v = vmax f, is below 4 vmax dt_max f)
+SMALL_INT = 1 << 29
 
 
 def max_inverse_inertia(robot, poses: int = POSES) -> np.ndarray:

@@ -279,7 +279,10 @@ def test_stuck_encoder_constants_fit_the_firmware_integers(default_arm, rate):
     kb, a, vmax, dt_max = (np.asarray(c[k], float) for k in ("ENC_KB", "ENC_A", "ENC_VMAX",
                                                               "ENC_DT_MAX"))
     assert c["ENC_SHIFT"] >= 4 and (kb >= 1).all() and (a >= 1).all()
-    for biggest in (vmax * f + a * dt_max, kb * 65536, 4 * vmax * dt_max * f):
+    # and the distance the test integrates, at most v (v // a + 1) with v = vmax f (the bound
+    # tvude.Feedback and fw_feedback refuse constants beyond)
+    for biggest in (vmax * f + a * dt_max, kb * 65536, 4 * vmax * dt_max * f,
+                    vmax * f * ((vmax * f) // a + 1)):
         assert biggest.max() < 1 << 29
     inv_m = se.max_inverse_inertia(default_arm)
     T = 1.0 / rate

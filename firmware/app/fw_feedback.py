@@ -190,7 +190,6 @@ class StuckEncoder:
         self.v[j] = v if v > 0 else 0
 
 
-
 class PyFeedback:
     """Feedback(fb_of, cmd_of, shift, kb, a, vmax, dt_max): update(seen) -> the oldest age,
     and `stuck`: the joint found stuck in that cycle (-1: none). See StuckEncoder."""

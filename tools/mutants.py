@@ -252,6 +252,25 @@ MUTANTS: tuple[Mutant, ...] = (
     M("key-file-length-unchecked", "host/link.py",
       "    if len(body) != KEY_HEX:", "    if len(body) < 2:",
       ("tests/test_sil_service.py::test_a_key_file_of_the_wrong_length_is_one_line",)),
+    # -- issues 12–13: the firmware's link and watchdog (each rebuilds the unix firmware) -----
+    M("fw-unsigned-heartbeat-feeds-host-watchdog", "firmware/app/fw_link.py",
+      "if kind == HEARTBEAT and not self.rx[at + 2] & 1:", "if False:",
+      ("tests/test_firmware_rig.py::test_only_a_signed_heartbeat_feeds_the_host_watchdog",)),
+    M("tvmav-replay-of-the-same-timestamp-accepted", "firmware/mavmod/modtvmav.c",
+      "if (slot != NULL && ts <= get48(slot + 4)) {", "if (slot != NULL && ts < get48(slot + 4)) {",
+      ("tests/test_firmware_mavlink.py::"
+       "test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks",)),
+    M("tvmav-signature-not-compared", "firmware/mavmod/modtvmav.c",
+      "if (memcmp(mine, sig + 7, 6) != 0) {", "if (0) {",
+      ("tests/test_firmware_mavlink.py::"
+       "test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks",)),
+    M("tvmav-unsigned-setpoint-taken", "firmware/mavmod/modtvmav.c",
+      "if (m[5] && verdict != OK_SIGNED) {", "if (0) {",
+      ("tests/test_firmware_mavlink.py::"
+       "test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks",)),
+    M("fw-setpoint-watchdog-ten-times-late", "firmware/app/fw_app.py",
+      "SETPOINT_MS = const(5)", "SETPOINT_MS = const(50)",
+      ("tests/test_firmware_rig.py::test_setpoint_stream_stopped_holds_within_the_bound",)),
 )
 
 
@@ -315,7 +334,24 @@ def scratch_env(scratch: Path) -> dict[str, str]:
     env["TVUDE_CACHE"] = str(scratch / ".cache")
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     env.pop("PYTEST_ADDOPTS", None)
+    if "MICROPYTHON_DIR" not in env and MICROPYTHON_TREE is not None:
+        # the scratch copy has no ../shared beside it: the firmware tests would skip
+        env["MICROPYTHON_DIR"] = str(MICROPYTHON_TREE)
     return env
+
+
+def _micropython_tree() -> Path | None:
+    """This checkout's MicroPython tree (unpacked on first use), or None without one."""
+    from tvude.codegen.errors import ModelError
+    from tvude.firmware.build import micropython_tree
+
+    try:
+        return micropython_tree(lambda _msg: None)
+    except ModelError:
+        return None
+
+
+MICROPYTHON_TREE: Path | None = None
 
 
 def check_imports(scratch: Path) -> None:
@@ -411,6 +447,9 @@ def baseline(scratches: list[Path], mutants: tuple[Mutant, ...]) -> float:
         if code != 0:
             sys.exit("mutants: the selected tests fail without any mutant; fix that first:\n"
                      + out[-3000:])
+        if re.search(r"\d+ skipped", out):   # a skipped killer would let every mutant live
+            sys.exit("mutants: some selected tests skip without any mutant (what they need is "
+                     "missing here):\n" + out[-3000:])
     return time.monotonic() - t0
 
 

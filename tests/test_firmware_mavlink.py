@@ -92,7 +92,8 @@ def expected_sent() -> bytes:
 
 def incoming() -> tuple[list[bytes], list[float]]:
     """Host frames: a signed setpoint and command, an unsigned command, a forged one, the
-    setpoint replayed, an unsigned HEARTBEAT (allowed); then a signed setpoint of 5 joints
+    setpoint replayed, an unsigned HEARTBEAT (a watcher's: OTHER, not the host's, not
+    refused); then a signed setpoint of 5 joints
     (the firmware has 6), a signed command for another system, and a datagram that is not
     MAVLink 2."""
     m = mav.dialect()
@@ -125,9 +126,10 @@ def _check(out: str, values) -> None:
     seq, got = lines["SETPOINT"].split()
     assert int(seq) == 5 and bytes.fromhex(got) == struct.pack(f"<{len(values)}d", *values)
     assert lines["COMMAND"] == "53750 2"
-    # SETPOINT, COMMAND; the unsigned command, the forged one, the replay: BAD; HEARTBEAT;
-    # the setpoint of 5 joints BAD, the command for system 7 OTHER, the garbage BAD
-    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "6", "7", "8", "7"]
+    # SETPOINT, COMMAND; the unsigned command, the forged one, the replay: BAD; the unsigned
+    # HEARTBEAT OTHER; the setpoint of 5 joints BAD, the command for system 7 OTHER, the
+    # garbage BAD
+    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "8", "7", "8", "7"]
     # rejected unsigned, signature, replay; bad: the 5-joint setpoint and the garbage
     assert lines["COUNTS"].split() == ["1", "1", "1", "2"]
 

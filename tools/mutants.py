@@ -540,6 +540,9 @@ def main(argv: list[str] | None = None) -> int:
         mutants = tuple(m for m in MUTANTS if m.name in args.only)
     if args.blind_spots:
         mutants = tuple(m for m in mutants if m.blind_spot)
+    global MICROPYTHON_TREE
+    if any(m.file.startswith("firmware/") for m in mutants):
+        MICROPYTHON_TREE = _micropython_tree()
     results, timing = run_all(mutants, max(1, args.jobs), args.keep)
     killed = sum(r.killed for r in results)
     survivors = [r.name for r in results if not r.killed]

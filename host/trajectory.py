@@ -44,15 +44,24 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(theta) / theta * K + (1 - math.cos(theta)) / theta**2 * K @ K
 
 
-def _exp_many(phi: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """e^{[φ s_k]} for every s_k (N, 3, 3)."""
+def _rotations_along(R0: np.ndarray, phi: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """R0 e^{[φ s_k]} for every s_k (N, 3, 3), by Rodrigues' formula with R0 folded into its
+    two constant matrices (R0 K, R0 K²): no batched 3x3 product."""
     theta = float(np.linalg.norm(phi))
     if theta < 1e-12:
-        return np.tile(np.eye(3), (s.size, 1, 1))
+        return np.broadcast_to(R0, (s.size, 3, 3))
     K = skew(phi / theta)
+    RK = R0 @ K
     a = theta * s
-    return (np.eye(3) + np.sin(a)[:, None, None] * K
-            + (1 - np.cos(a))[:, None, None] * (K @ K))
+    return (R0 + np.sin(a)[:, None, None] * RK
+            + (1 - np.cos(a))[:, None, None] * (RK @ K))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of (N, 3) arrays: np.cross's formula without its per-call overhead."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -282,14 +291,15 @@ class CartesianLine:
         s, sd, sdd = self.scaling(t)
         R0, p0 = self.start[:3, :3], self.start[:3, 3]
         axis = R0 @ self.phi  # the space-frame rotation axis times the angle: constant
-        T = np.tile(np.eye(4), (t.size, 1, 1))
-        T[:, :3, :3] = R0 @ _exp_many(self.phi, s)
+        T = np.zeros((t.size, 4, 4))
+        T[:, 3, 3] = 1.0
+        T[:, :3, :3] = _rotations_along(R0, self.phi, s)
         p = p0 + s[:, None] * self.delta
         T[:, :3, 3] = p
         w, alpha = sd[:, None] * axis, sdd[:, None] * axis
         pd, pdd = sd[:, None] * self.delta, sdd[:, None] * self.delta
-        v = pd - np.cross(w, p)
-        a = pdd - np.cross(alpha, p) - np.cross(w, pd)
+        v = pd - _cross(w, p)
+        a = pdd - _cross(alpha, p) - _cross(w, pd)
         return CartesianSamples(t, T, np.hstack([w, v]), np.hstack([alpha, a]))
 
 

@@ -145,7 +145,7 @@ def ik_expressions(robot: Robot, q: ca.SX, pose: ca.SX, twist: ca.SX, par: ca.SX
     ub = ca.fmin(L["qd_max"], ca.fmax(L["qd_min"], hi))
     lb = ca.fmax(L["qd_min"], ca.fmin(L["qd_max"], lo))
     return {"H": ca.vec(H), "f": f, "lb": lb, "ub": ub, "err": ca.vertcat(e_rot, e_pos),
-            "J": ca.vec(J)}
+            "J": ca.vec(J), "Jm": J, "V": V, "lam2": lam2}
 
 
 def _symbols(robot: Robot):
@@ -173,8 +173,9 @@ def build_ik_rate(robot: Robot) -> ca.Function:
     accel = ca.SX.sym("accel", 6)
     ex = ik_expressions(robot, q, pose, twist, par, lim)
     n = robot.n
-    H = ca.reshape(ex["H"], n, n)
-    g = ca.mtimes(H, x) + ex["f"]
+    # H x + f = Jᵀ(J x − V) + λ² x: the same, with no n x n product to differentiate
+    J = ex["Jm"]
+    g = ca.mtimes(J.T, ca.mtimes(J, x) - ex["V"]) + ex["lam2"] * x
     w, v = twist[:3], twist[3:]
     T_des = ca.reshape(pose, 4, 4).T
     Td = ca.SX.zeros(4, 4)  # Ṫ = [V] T, V = (ω, v) the space twist

@@ -57,9 +57,17 @@ static int free_set(int n, const signed char *act, int *F) {
 
 int boxqp_solve(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_real *lb,
                 const boxqp_real *ub, int max_iter, boxqp_real *x, signed char *act) {
-    boxqp_mat L;
+    return boxqp_solve_f(n, H, f, lb, ub, max_iter, x, act, 0);
+}
+
+int boxqp_solve_f(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_real *lb,
+                  const boxqp_real *ub, int max_iter, boxqp_real *x, signed char *act,
+                  boxqp_factor *fac) {
+    boxqp_mat own;
+    boxqp_real(*L)[BOXQP_NMAX] = fac ? fac->L : own;
     boxqp_real hi[BOXQP_NMAX], z[BOXQP_NMAX], tol, scale = 1;
     int F[BOXQP_NMAX], it, i, j, a, m;
+    if (fac) fac->m = -1;
     if (n < 1 || n > BOXQP_NMAX) return BOXQP_BAD_SIZE;
     for (i = 0; i < n; i++) {
         boxqp_real lo = lb[i], xi = x[i];
@@ -134,7 +142,13 @@ int boxqp_solve(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_rea
                 j = i;
             }
         }
-        if (j < 0) return it;
+        if (j < 0) { /* L is the factor at this free set (none needed if m = 0) */
+            if (fac) {
+                for (a = 0; a < m; a++) fac->F[a] = F[a];
+                fac->m = m;
+            }
+            return it;
+        }
         act[j] = BOXQP_FREE;
     }
     return BOXQP_MAXITER;
@@ -142,7 +156,22 @@ int boxqp_solve(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_rea
 
 int boxqp_rate(int n, const boxqp_real *H, const signed char *act, const boxqp_real *r,
                const boxqp_real *dlb, const boxqp_real *dub, boxqp_real *y) {
-    boxqp_mat L;
+    return boxqp_rate_f(n, H, act, r, dlb, dub, y, 0);
+}
+
+static int same_free_set(const boxqp_factor *fac, const int *F, int m) {
+    int a;
+    if (!fac || fac->m != m) return 0;
+    for (a = 0; a < m; a++)
+        if (fac->F[a] != F[a]) return 0;
+    return 1;
+}
+
+int boxqp_rate_f(int n, const boxqp_real *H, const signed char *act, const boxqp_real *r,
+                 const boxqp_real *dlb, const boxqp_real *dub, boxqp_real *y,
+                 const boxqp_factor *fac) {
+    boxqp_mat own;
+    boxqp_real(*L)[BOXQP_NMAX] = own;
     boxqp_real z[BOXQP_NMAX];
     int F[BOXQP_NMAX], i, j, a, m;
     if (n < 1 || n > BOXQP_NMAX) return BOXQP_BAD_SIZE;
@@ -150,7 +179,9 @@ int boxqp_rate(int n, const boxqp_real *H, const signed char *act, const boxqp_r
         y[i] = act[i] == BOXQP_UPPER ? dub[i] : (act[i] == BOXQP_FREE ? 0 : dlb[i]);
     m = free_set(n, act, F);
     if (m == 0) return 0;
-    if (chol_free(n, H, F, m, L) != 0) {
+    if (same_free_set(fac, F, m))
+        L = (boxqp_real(*)[BOXQP_NMAX])fac->L; /* factored by boxqp_solve_f: the same H_FF */
+    else if (chol_free(n, H, F, m, L) != 0) {
         for (i = 0; i < n; i++) y[i] = 0;
         return BOXQP_NOT_SPD;
     }

@@ -34,6 +34,14 @@ typedef BOXQP_REAL boxqp_real;
 #define BOXQP_NOT_SPD (-2)   /* a pivot of H was not positive: x = clip(warm start) */
 #define BOXQP_BAD_SIZE (-3)  /* n < 1 or n > BOXQP_NMAX */
 
+/* The Cholesky factor of H_FF at a free set F (m indices), kept by boxqp_solve_f for
+ * boxqp_rate_f (m < 0: none). */
+typedef struct {
+    boxqp_real L[BOXQP_NMAX][BOXQP_NMAX];
+    int F[BOXQP_NMAX];
+    int m;
+} boxqp_factor;
+
 /* Solve. x: warm start in (clipped into the box), solution out. act: the previous active
  * set in (any values outside {-1, 0, 1, 2} count as free), the final one out. lb <= ub is
  * required (lb > ub is treated as lb == ub == lb). Returns the iteration count or a negative
@@ -47,5 +55,15 @@ int boxqp_solve(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_rea
  * Returns 0, or BOXQP_NOT_SPD / BOXQP_BAD_SIZE (y = 0 then). */
 int boxqp_rate(int n, const boxqp_real *H, const signed char *act, const boxqp_real *r,
                const boxqp_real *dlb, const boxqp_real *dub, boxqp_real *y);
+
+/* The same two, sharing the factorisation: boxqp_solve_f leaves in `fac` the factor of H_FF
+ * at the final active set; boxqp_rate_f, with the same H, uses it when its free set is that
+ * one (the same numbers as factoring again) and factors otherwise. fac may be NULL. */
+int boxqp_solve_f(int n, const boxqp_real *H, const boxqp_real *f, const boxqp_real *lb,
+                  const boxqp_real *ub, int max_iter, boxqp_real *x, signed char *act,
+                  boxqp_factor *fac);
+int boxqp_rate_f(int n, const boxqp_real *H, const signed char *act, const boxqp_real *r,
+                 const boxqp_real *dlb, const boxqp_real *dub, boxqp_real *y,
+                 const boxqp_factor *fac);
 
 #endif /* BOXQP_H */

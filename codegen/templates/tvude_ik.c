@@ -85,6 +85,7 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     const tvude_real dt = c->par[TVUDE_IK_P_DT], *amax = c->lim + 4 * N;
     tvude_real H[N * N], f[N], lb[N], ub[N], J[6 * N], r[N], dlb[N], dub[N], x[N], y[N];
     tvude_real pv_lo[N], pv_hi[N];    /* the position and velocity bounds alone */
+    boxqp_factor fac;                 /* H_FF's factor, from the solve to the rate */
     signed char lo_acc[N], hi_acc[N]; /* 1: bound from the acceleration limit, 2: the other */
     uint32_t status = 0;
     int i, inside = 1, it;
@@ -146,7 +147,7 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
             }
         }
         memcpy(x, c->qd_des, sizeof x); /* warm start: the last solution and active set */
-        it = boxqp_solve(N, H, f, lb, ub, (int)c->par[TVUDE_IK_P_MAX_ITER], x, c->act);
+        it = boxqp_solve_f(N, H, f, lb, ub, (int)c->par[TVUDE_IK_P_MAX_ITER], x, c->act, &fac);
         if (it == BOXQP_MAXITER) status |= TVUDE_IK_MAXITER;
         tvude_ik_gen_ik_rate(c->q, x, pose, twist, accel, c->par, c->lim, r, dlb, dub);
         for (i = 0; i < N; i++) {
@@ -162,7 +163,8 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
                 status |= lo_acc[i] == 1 ? TVUDE_IK_ACC_LIMIT
                         : lb[i] > vmin[i] ? TVUDE_IK_POS_LIMIT : TVUDE_IK_VEL_LIMIT;
         }
-        if (boxqp_rate(N, H, c->act, r, dlb, dub, y) != 0) status |= TVUDE_IK_BAD_OUTPUT;
+        if (boxqp_rate_f(N, H, c->act, r, dlb, dub, y, &fac) != 0)
+            status |= TVUDE_IK_BAD_OUTPUT;
         for (i = 0; i < N; i++) { /* q̇ cannot change faster than the acceleration limit */
             if (y[i] > amax[i]) y[i] = amax[i];
             if (y[i] < -amax[i]) y[i] = -amax[i];

@@ -137,7 +137,8 @@ def ik_expressions(robot: Robot, q: ca.SX, pose: ca.SX, twist: ca.SX, par: ca.SX
     V = ca.vertcat(w * (w_ff + P["k_rot"] * e_rot), pd_ff + P["k_pos"] * e_pos)
     ew = ca.vertcat(w * e_rot, e_pos)
     lam2 = P["damping"] ** 2 + P["lm_damping"] * ca.dot(ew, ew)
-    H = ca.mtimes(J.T, J) + lam2 * ca.SX.eye(n)
+    JtJ = ca.mtimes(J.T, J)  # symmetric: its upper half is the lower one (not computed again)
+    H = ca.densify(ca.tril(JtJ) + ca.tril(JtJ, False).T + lam2 * ca.SX.eye(n))
     f = -ca.mtimes(J.T, V)
     tau, m = P["limit_tau"], P["limit_margin"]
     hi = (L["q_max"] - m - q) / tau

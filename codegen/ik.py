@@ -28,7 +28,9 @@ discrete loop has no first-order lag and q̈_des matches the setpoint sequence.
 q̈_des: the time derivative of the QP's solution along the path, at its active set (the
 constrained, damped generalisation of J q̈ = V̇ − J̇ q̇): with r = d/dt (H x + f) at x = q̇,
 q̈_A = d/dt of the active bounds and H_FF q̈_F = −r_F − H_FA q̈_A on the free joints
-(`boxqp_rate`). r, dlb and dub come from forward-mode AD here (`build_ik_rate`).
+(`boxqp_rate`). r, dlb and dub come from forward-mode AD here (`build_ik_rate`); the step
+runs its twin `build_ik_step_rate`, the same chain rule from the kinematics the terms already
+computed (`build_ik_step_terms`: no FK and no sin/cos a second time), equal to round-off.
 
 `generate_ik(robot, out_dir)` writes tvude_ik_gen.h/.c (generated), tvude_ik.h/.c and
 boxqp.h/.c (hand-written, templates/): C99, no malloc. `tvude codegen` writes them into ik/.
@@ -123,11 +125,16 @@ def _unpack(robot: Robot, pose: ca.SX, twist: ca.SX, par: ca.SX, lim: ca.SX):
 def ik_expressions(robot: Robot, q: ca.SX, pose: ca.SX, twist: ca.SX, par: ca.SX,
                    lim: ca.SX) -> dict[str, ca.SX]:
     """H, f, lb, ub of the box QP, the pose error e = (rot, pos) and the weighted Jacobian."""
+    T = fk(robot.chain, q)
+    return qp_expressions(robot, q, T[:3, :3], T[:3, 3], jacobian_space(robot.chain, q), pose,
+                          twist, par, lim)
+
+
+def qp_expressions(robot: Robot, q: ca.SX, R: ca.SX, p: ca.SX, Js: ca.SX, pose: ca.SX,
+                   twist: ca.SX, par: ca.SX, lim: ca.SX) -> dict[str, ca.SX]:
+    """`ik_expressions` from the tool's pose (R, p) and the space Jacobian Js at q."""
     n = robot.n
     p_des, R_des, w_ff, v_s, L, P = _unpack(robot, pose, twist, par, lim)
-    T = fk(robot.chain, q)
-    R, p = T[:3, :3], T[:3, 3]
-    Js = jacobian_space(robot.chain, q)
     Jw, Jv = Js[:3, :], Js[3:, :] - ca.mtimes(ca.skew(p), Js[:3, :])
     e_rot = so3_log(ca.mtimes(R_des, R.T))
     e_pos = p_des - p
@@ -192,6 +199,62 @@ def build_ik_rate(robot: Robot) -> ca.Function:
                        ["r", "dlb", "dub"], {"cse": True})
 
 
+def _bracket(a: ca.SX, b: ca.SX) -> ca.SX:
+    """The Lie bracket [a, b] = ad_a b of space twists (ω, v)."""
+    return ca.vertcat(ca.cross(a[:3], b[:3]), ca.cross(a[:3], b[3:]) + ca.cross(a[3:], b[:3]))
+
+
+def build_ik_step_terms(robot: Robot) -> ca.Function:
+    """`build_ik_terms`'s outputs and the kinematics the rate needs: Js (the space Jacobian,
+    column-major) and tool = (vec R, p), the tool's pose at q."""
+    q, pose, twist, par, lim = _symbols(robot)
+    T = fk(robot.chain, q)
+    R, p, Js = T[:3, :3], T[:3, 3], jacobian_space(robot.chain, q)
+    ex = qp_expressions(robot, q, R, p, Js, pose, twist, par, lim)
+    names = ["H", "f", "lb", "ub", "err", "J"]
+    return ca.Function("ik_step_terms", [q, pose, twist, par, lim],
+                       [ex[k] for k in names] + [ca.vec(Js), ca.vertcat(ca.vec(R), p)],
+                       ["q", "pose", "twist", "par", "lim"], names + ["Js", "tool"],
+                       {"cse": True})
+
+
+def build_ik_step_rate(robot: Robot) -> ca.Function:
+    """`build_ik_rate` from the kinematics at q (`build_ik_step_terms`' Js and tool) instead
+    of q's FK: the same derivative by the chain rule, with Ṙ = [ω]R, ṗ = v + ω × p
+    (V = Js q̇) and, the columns being S_i = Ad_{e^[S1]q1…e^[S_{i-1}]q_{i-1}} S_i, dS_i/dt =
+    [Σ_{k<i} S_k q̇_k, S_i] (the product of exponentials' derivative): no trigonometry, no
+    forward kinematics again. Equal to `build_ik_rate` to round-off (tests/test_ik_fast.py)."""
+    q, pose, twist, par, lim = _symbols(robot)
+    n = robot.n
+    x = ca.SX.sym("x", n)
+    accel = ca.SX.sym("accel", 6)
+    Js_v, tool = ca.SX.sym("Js", 6 * n), ca.SX.sym("tool", 12)
+    Js, R, p = ca.reshape(Js_v, 6, n), ca.reshape(tool[:9], 3, 3), tool[9:]
+    ex = qp_expressions(robot, q, R, p, Js, pose, twist, par, lim)
+    J = ex["Jm"]
+    g = ca.mtimes(J.T, ca.mtimes(J, x) - ex["V"]) + ex["lam2"] * x
+    Vs = ca.mtimes(Js, x)
+    cols, before = [], ca.SX.zeros(6)
+    for i in range(n):
+        cols.append(_bracket(before, Js[:, i]))
+        before = before + Js[:, i] * x[i]
+    Js_dot = ca.horzcat(*cols)
+    R_dot = ca.mtimes(ca.skew(Vs[:3]), R)
+    p_dot = Vs[3:] + ca.cross(Vs[:3], p)
+    w, v = twist[:3], twist[3:]
+    T_des = ca.reshape(pose, 4, 4).T
+    Td = ca.SX.zeros(4, 4)  # Ṫ = [V] T, V = (ω, v) the space twist
+    Td[:3, :3] = ca.mtimes(ca.skew(w), T_des[:3, :3])
+    Td[:3, 3] = ca.mtimes(ca.skew(w), T_des[:3, 3]) + v
+    z = ca.vertcat(Js_v, tool, q, pose, twist)
+    dz = ca.vertcat(ca.vec(Js_dot), ca.vec(R_dot), p_dot, x, ca.vec(Td.T), accel)
+    out = ca.jtimes(ca.vertcat(g, ex["lb"], ex["ub"]), z, dz)
+    return ca.Function("ik_step_rate", [q, x, pose, twist, accel, par, lim, Js_v, tool],
+                       [out[:n], out[n:2 * n], out[2 * n:]],
+                       ["q", "x", "pose", "twist", "accel", "par", "lim", "Js", "tool"],
+                       ["r", "dlb", "dub"], {"cse": True})
+
+
 def default_par(dt: float) -> np.ndarray:
     v = np.array([p.default for p in PARAMS], dtype=float)
     v[PAR["dt"]] = dt
@@ -222,7 +285,8 @@ def render(robot: Robot, dt: float = 1e-3) -> dict[str, str]:
     """The IK's files: tvude_ik_gen.h/.c generated (sizes, parameter indices, status bits,
     defaults, the terms), tvude_ik.h/.c and boxqp.h/.c hand-written (templates/)."""
     n = robot.n
-    progs = [program(build_ik_terms(robot)), program(build_ik_rate(robot))]
+    progs = [program(build_ik_terms(robot)), program(build_ik_rate(robot)),
+             program(build_ik_step_terms(robot)), program(build_ik_step_rate(robot))]
     head = (f"Generated by tvude {__version__} (CasADi {ca.__version__}) from "
             f"{Path(robot.urdf_path).name} ({robot.base_link} -> {robot.tip_link}): the IK "
             "step of eq. (2). Do not edit.")

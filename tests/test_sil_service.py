@@ -7,11 +7,13 @@ Bad input: a key file of the wrong length, an address that does not answer."""
 from __future__ import annotations
 
 import os
+import queue
 import select
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -106,12 +108,17 @@ def service(key_file):
                              f"udpin:127.0.0.1:{port}", "--key", str(key_file),
                              "--firmware", fw],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # its lines through a thread: select on the pipe would miss a second line already in
+    # the text wrapper's buffer (it prints two at once when ready)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout], daemon=True).start()
     line, end, seen = "", time.monotonic() + START_TIMEOUT, []
     while "serving MAVLink" not in line:
-        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
-        if ready:
-            line = proc.stdout.readline()
+        try:
+            line = lines.get(timeout=1.0)
             seen.append(line)
+        except queue.Empty:
+            pass
         if proc.poll() is not None or time.monotonic() > end:
             proc.kill()
             raise AssertionError("the service did not start: " + "".join(seen)[-2000:])

@@ -91,9 +91,9 @@ def expected_sent() -> bytes:
 
 
 def incoming() -> tuple[list[bytes], list[float]]:
-    """Host frames: a signed setpoint and command, an unsigned command, a forged one, the
-    setpoint replayed, an unsigned HEARTBEAT (a watcher's: OTHER, not the host's, not
-    refused); then a signed setpoint of 5 joints
+    """Host frames: a signed setpoint and command, that command again, an unsigned command, a
+    forged one, the setpoint replayed, an unsigned HEARTBEAT (a watcher's: OTHER, not the
+    host's, not refused); then a signed setpoint of 5 joints
     (the firmware has 6), a signed command for another system, and a datagram that is not
     MAVLink 2."""
     m = mav.dialect()
@@ -108,7 +108,9 @@ def incoming() -> tuple[list[bytes], list[float]]:
                                           [0.0] * 9)
     elsewhere = m.MAVLink_command_long_message(7, 1, 53750, 0, 2.0, 0, 0, 0, 0, 0, 0)
     # packed in the order sent: the host's signing timestamps ascend
-    frames = [sp, _pack(host, cmd), _pack(mav.encoder(None), cmd),
+    signed_cmd = _pack(host, cmd)
+    # the command again at once (its very timestamp: not newer, a replay), then unsigned, ...
+    frames = [sp, signed_cmd, signed_cmd, _pack(mav.encoder(None), cmd),
               _pack(mav.encoder(bytes(32)), cmd), sp,
               _pack(mav.encoder(None), m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)),
               _pack(host, five), _pack(host, elsewhere), b"\xfe\x09\x00garbage"]
@@ -126,12 +128,12 @@ def _check(out: str, values) -> None:
     seq, got = lines["SETPOINT"].split()
     assert int(seq) == 5 and bytes.fromhex(got) == struct.pack(f"<{len(values)}d", *values)
     assert lines["COMMAND"] == "53750 2"
-    # SETPOINT, COMMAND; the unsigned command, the forged one, the replay: BAD; the unsigned
-    # HEARTBEAT OTHER; the setpoint of 5 joints BAD, the command for system 7 OTHER, the
-    # garbage BAD
-    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "8", "7", "8", "7"]
-    # rejected unsigned, signature, replay; bad: the 5-joint setpoint and the garbage
-    assert lines["COUNTS"].split() == ["1", "1", "1", "2"]
+    # SETPOINT, COMMAND; the command again (same timestamp), the unsigned command, the forged
+    # one, the setpoint replayed: BAD; the unsigned HEARTBEAT OTHER; the setpoint of 5 joints
+    # BAD, the command for system 7 OTHER, the garbage BAD
+    assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "7", "8", "7", "8", "7"]
+    # rejected unsigned, signature, replay (2); bad: the 5-joint setpoint and the garbage
+    assert lines["COUNTS"].split() == ["1", "1", "2", "2"]
 
 
 def test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks(tmp_path):

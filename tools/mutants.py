@@ -72,7 +72,7 @@ MUTANTS: tuple[Mutant, ...] = (
     M("cosim-measurement-one-step-late", "host/cosim.py",
       "step_fn(ctx, row + off_q, row + off_qd,",
       "step_fn(ctx, row - (k > 0) * row_plant + off_q, row - (k > 0) * row_plant + off_qd,",
-      ("tests/test_cosim_timing.py",), True),
+      ("tests/test_cosim_engines.py",), True),   # the Python loop: the C loop's oracle
     M("plant-friction-without-stribeck", "fmu/templates/plant_model.c",
       "t->slide[k] = m->fric[k] + m->fric[N + k] * exp(-(x * x));",
       "t->slide[k] = m->fric[k];",
@@ -184,6 +184,15 @@ MUTANTS: tuple[Mutant, ...] = (
     # -- co-simulation -----------------------------------------------------------------------
     M("cosim-setpoint-one-step-late", "host/cosim.py",
       "b_sp_q + k * row_sp,", "b_sp_q + max(k - 1, 0) * row_sp,",
+      ("tests/test_cosim_engines.py",)),   # the Python loop: the C loop's oracle
+    # the C loop, the default engine
+    M("cosim-c-setpoint-one-step-late", "host/templates/tvude_cosim.c",
+      "const size_t sp = (size_t)k * n;", "const size_t sp = (size_t)(k > 0 ? k - 1 : 0) * n;",
+      ("tests/test_cosim_timing.py",)),
+    M("cosim-c-measurement-one-step-late", "host/templates/tvude_cosim.c",
+      "s->status[k] = s->step(s->ctx, row + s->off_q, row + s->off_qd, s->sp_q + sp,",
+      "s->status[k] = s->step(s->ctx, row - (k > 0) * nl + s->off_q,\n"
+      "                               row - (k > 0) * nl + s->off_qd, s->sp_q + sp,",
       ("tests/test_cosim_timing.py",)),
     # -- stability bound and gains -------------------------------------------------------------
     M("stability-delay-ignored", "codegen/stability.py", "e, ed = seen[d]", "e, ed = seen[0]",

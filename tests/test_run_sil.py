@@ -311,3 +311,37 @@ def test_a_second_client_watches_a_run(tmp_path, keyed):
     # the line to its end (the host stops logging when it disarms; the watcher goes on)
     assert seen["seq_max"] >= max(m.setpoint_seq for m in host)
     assert sil.returncode == 0
+
+
+def test_ctrl_c_mid_move_holds_then_disarms(fw_cmd, keyed, tmp_path):
+    """SIGINT (Ctrl-C) while the arm moves: the run holds, disarms, writes its logs and exits
+    130; the firmware's last reports say IDLE (disarmed), not TRACKING."""
+    import threading
+
+    from tvude.host.mav import dialect
+    from tvude.host.runlog import read_tlog
+
+    key, key_file = keyed
+    out = tmp_path / "out"
+    with FreeRig(fw_cmd, key, tmp_path) as rig:
+        p = _tvude("run", "--link", rig.address, "--key", key_file, "--task", "line",
+                   "--out", str(out), "--timeout", "10")
+        said: list[str] = []
+        threading.Thread(target=lambda: said.extend(iter(lambda: p.stderr.read(1), "")),
+                         daemon=True).start()
+        end = time.monotonic() + 300
+        while "→ running" not in "".join(said) and time.monotonic() < end and p.poll() is None:
+            time.sleep(0.05)
+        time.sleep(1.0)                       # well into the move (the rig at 50 cycles/s)
+        assert p.poll() is None, "".join(said)[-2000:]
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=120)
+        rig.finish()
+    time.sleep(0.2)
+    err = "".join(said)
+    assert p.returncode == 130, err[-2000:]
+    assert "interrupted (Ctrl-C): hold, then disarm" in err and "→ disarmed" in err
+    tlog = next(out.glob("*.tlog"))
+    states = [m.state for m in read_tlog(tlog, dialect()) if m.get_type() == "ARM_STATUS"]
+    assert 3 in states                        # it was tracking ...
+    assert states[-1] == 1                    # ... and the firmware ends disarmed (IDLE)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import secrets
 import uuid
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -33,6 +34,24 @@ def _emulator(robot):
     return defn, DriveEmulator(defn, db)
 
 
+@contextmanager
+def _watched(robot, budget):
+    """The emulator's drives on one end of a fresh virtual bus, a DriveWatch on the other:
+    (bus definition, emulator, the drives' bus, the watch); both closed after."""
+    from tvude.host.can_watch import DriveWatch
+
+    defn, drives = _emulator(robot)
+    channel = f"tvude-test-{uuid.uuid4().hex}"
+    drives_side = can.Bus(interface="virtual", channel=channel)
+    watch = DriveWatch(robot, RATE, can.Bus(interface="virtual", channel=channel),
+                       budget=budget)
+    try:
+        yield defn, drives, drives_side, watch
+    finally:
+        watch.close()
+        drives_side.shutdown()
+
+
 def _send_cycle(bus, drives, k, n):
     for _b, can_id, data in drives.feedback(k, np.zeros(n), np.zeros(n)):
         bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False,
@@ -41,16 +60,10 @@ def _send_cycle(bus, drives, k, n):
 
 def test_fault_bytes_from_the_virtual_bus_trip_the_drive_watch(default_arm):
     from tvude.host import supervisor as sv
-    from tvude.host.can_watch import DriveWatch
     from tvude.host.drives import INTERNAL
 
     n = default_arm.n
-    defn, drives = _emulator(default_arm)
-    channel = f"tvude-test-{uuid.uuid4().hex}"
-    drives_side = can.Bus(interface="virtual", channel=channel)
-    watch = DriveWatch(default_arm, RATE, can.Bus(interface="virtual", channel=channel),
-                       budget=10.0)
-    try:
+    with _watched(default_arm, budget=10.0) as (defn, drives, drives_side, watch):
         for k in range(defn.status_every):    # every STATUS frame once, no fault
             _send_cycle(drives_side, drives, k, n)
         got = watch.poll()
@@ -76,23 +89,13 @@ def test_fault_bytes_from_the_virtual_bus_trip_the_drive_watch(default_arm):
         drives_side.send(can.Message(arbitration_id=fb3.can_id, data=b"\xff",
                                      is_extended_id=False))
         assert watch.poll() == []
-    finally:
-        watch.close()
-        drives_side.shutdown()
 
 
 def test_a_poll_stops_at_its_budget_and_the_next_goes_on(default_arm):
     """A poll that would take longer than its budget returns what it has read; the frames
     left are the next poll's, none lost on the way."""
-    from tvude.host.can_watch import DriveWatch
-
     n = default_arm.n
-    defn, drives = _emulator(default_arm)
-    channel = f"tvude-test-{uuid.uuid4().hex}"
-    drives_side = can.Bus(interface="virtual", channel=channel)
-    watch = DriveWatch(default_arm, RATE, can.Bus(interface="virtual", channel=channel),
-                       budget=0.0)
-    try:
+    with _watched(default_arm, budget=0.0) as (defn, drives, drives_side, watch):
         for k in range(defn.status_every):
             _send_cycle(drives_side, drives, k, n)
         sizes = []
@@ -100,9 +103,6 @@ def test_a_poll_stops_at_its_budget_and_the_next_goes_on(default_arm):
             sizes.append(len(got))
         assert max(sizes) == 1                     # a zero budget: one frame a poll
         assert sum(sizes) == n * defn.status_every + n
-    finally:
-        watch.close()
-        drives_side.shutdown()
 
 
 def test_a_bad_can_spec_is_one_line():

@@ -34,7 +34,7 @@ from typing import Any
 from .errors import ModelError
 
 SECTIONS = ("robot", "joint_defaults", "joints", "controller", "plant", "experiment", "sensors",
-            "bus", "link", "stability")
+            "bus", "link", "stability", "watchdog")
 JOINT_KEYS = ("gear_ratio", "rotor_inertia", "armature", "coulomb", "viscous", "stribeck",
               "stribeck_velocity")
 

@@ -234,6 +234,11 @@ def generate_core(robot: Robot, params: prm.ControllerParams, out_dir: str | Pat
     if gain_form not in GAIN_FORMS:
         raise ModelError(f"gain_form '{gain_form}': choose {' or '.join(GAIN_FORMS)}")
     params.validate()
+    rate = 1.0 / float(params["T"][0])
+    if bus is not None and abs(bus.rate - rate) > 1e-9 * rate:
+        raise ModelError(f"the bus is defined at {bus.rate:g} Hz but the controller runs at "
+                         f"{rate:g} Hz: its timeouts and watchdog bounds (in cycles) would be "
+                         "another rate's")
     with atomic_folder(out_dir) as tmp:
         single = precision == "single"
         core = Core.build(robot, coriolis, gain_form)

@@ -31,16 +31,21 @@ from tvude.codegen.errors import ModelError
 EXPECTATIONS = ("track", "hold", "compliant", "fault")
 TRACK_FRACTION = 0.5  # of the supervisor's e_max: "keep tracking with a stated degradation"
 FAULT_AT = 0.4        # s into the motion, every fault starts here
+AFTER = 0.8           # s of the run after the fault starts
+SCENARIO = "static"   # moving, with the payload on (the payload can be dropped)
 
 
 @dataclass(frozen=True)
 class Fault:
     """One scenario. `expected` is one of EXPECTATIONS, or {controller: expectation} where a
     controller differs (PD+FF has no d̂, so no collision watch); `why` the one-line reason
-    for it. `adds_error` (rad): what the fault adds to the measured error of joint
-    `bus["glitch_joint"]`; where the fault-free run's error there plus that exceeds the
-    supervisor's e_max, its tracking watch holds, as specified (one sample cannot tell a
-    glitch from an error), so the expectation is then "hold"."""
+    for it. Three expectations are derived from the fault-free run (`expectation`):
+    `adds_error` (rad), what the fault adds to the measured error of joint
+    `bus["glitch_joint"]`: where the fault-free error there plus that exceeds the
+    supervisor's e_max, its tracking watch holds (one sample cannot tell a glitch from an
+    error); `bus["stuck_speed"]`: the encoder sticks only once the joint moves that fast —
+    if the fault-free run never does, nothing sticks; `bus["saturate"]`: where the
+    fault-free run needs more torque than the clip, the joint falls behind: hold."""
 
     name: str
     layer: str
@@ -53,39 +58,111 @@ class Fault:
     link: dict = field(default_factory=dict)         # LinkInjector settings
     adds_error: float = 0.0
 
-    def expectation(self, controller: str, base_e=None, k0: int = 0,
-                    e_max: float | None = None) -> str:
-        """The expected reaction; `base_e` (K, n) the fault-free run's error, `k0` the fault's
-        cycle, `e_max` the tracking watch's bound (for `adds_error`)."""
+    def expectation(self, controller: str, base=None, k0: int = 0,
+                    e_max: float | None = None, clip=None) -> str:
+        """The expected reaction; `base` the fault-free run's signals (e, qd, tau), `k0` the
+        fault's cycle, `e_max` the tracking watch's bound (for `adds_error`), `clip` the
+        drives' torque limit of `saturate`."""
         out = self.expected.get(controller, self.expected.get("*", "track")) \
             if isinstance(self.expected, dict) else self.expected
-        if out == "track" and self.adds_error and base_e is not None and e_max is not None:
+        if base is None:
+            return out
+        if out == "track" and self.adds_error and e_max is not None:
             j = self.bus["glitch_joint"]
             cycles = self.bus.get("glitch_cycles", 1)
-            seen = np.abs(np.asarray(base_e)[k0:k0 + cycles, j] + self.adds_error)
+            seen = np.abs(np.asarray(base["e"])[k0:k0 + cycles, j] + self.adds_error)
             if seen.size and seen.max() > e_max:
                 out = "hold"
+        if "stuck_speed" in self.bus:
+            j = self.bus["stuck_joint"]
+            if not (np.abs(np.asarray(base["qd"])[k0:, j]) >= self.bus["stuck_speed"]).any():
+                out = "track"      # it never moves fast enough: the encoder never sticks
+        if self.bus.get("saturate") and clip is not None:
+            short = np.abs(np.asarray(base["tau"])[k0:]) - np.asarray(clip)
+            out = "hold" if (short > SATURATION_SHORT * np.asarray(clip)).any() else "track"
         return out
 
 
-def catalogue(robot) -> tuple[Fault, ...]:
-    """The matrix's faults for `robot`, sized from it (torque limits, joints)."""
+STUCK_MARGIN = 1.5       # × the stuck-encoder test's detectable speed: the elbow sticks there
+SATURATION_HOLD = 1.1    # the clip: × the largest gravity torque along the path, ...
+SATURATION_OTHER = 0.1   # ... + this × τ_max (the stuck-encoder test's unknown-torque budget)
+SATURATION_SHORT = 0.05  # a demand this far (× the clip) above it: the joint falls behind
+LOSS_RATE = 0.01         # random frame loss, at most ...
+LOSS_HOLD_CHANCE = 0.01  # ... and such that a feedback bound's run of losses is this unlikely
+
+
+def loss_rate(n: int, cycles: int, bound: int) -> float:
+    """The random loss rate: LOSS_RATE, or less where `bound` losses running on one of `n`
+    drives' feedback somewhere in `cycles` (≈ n · cycles · p^bound) would be likelier than
+    LOSS_HOLD_CHANCE — that is a HOLD, not random loss."""
+    return min(LOSS_RATE, (LOSS_HOLD_CHANCE / (n * cycles)) ** (1.0 / bound))
+
+
+def stuck_speed(robot, defn, joint: int) -> float:
+    """The speed (rad/s) the matrix's encoder sticks at: STUCK_MARGIN × what the firmware's
+    test catches at this rate, with the plant's encoder (codegen/stuck_encoder.py)."""
+    from tvude.codegen.stuck_encoder import speed_detected
+    from tvude.fmu.plant import plant_values
+
+    quantum = max(float(plant_values(robot)["encoder_resolution"]), defn.scales["q_scale"])
+    return STUCK_MARGIN * float(speed_detected(robot, defn.rate, defn.scales["q_scale"],
+                                               quantum)[joint])
+
+
+def saturation_clip(robot, plant_params: dict, q_path) -> np.ndarray:
+    """The drives' torque limit of `torque_saturation`: enough to hold the arm (payload on) at
+    any pose of `q_path` — SATURATION_HOLD × the largest gravity torque, plus
+    SATURATION_OTHER × τ_max for what else acts — and not more than τ_max."""
+    from tvude.fmu.plant import plant_values, true_robot
+
+    table = dict(robot.config.sections.get("plant", {}))
+    values = plant_values(robot, table)
+    values["payload_mass"] = float(plant_params.get("payload_mass", values["payload_mass"]))
+    true = true_robot(robot, values, payload=True)
+    q_path = np.asarray(q_path, float)
+    step = max(1, len(q_path) // 200)
+    g = np.max([np.abs(np.asarray(true.g(q), float).ravel()) for q in q_path[::step]], axis=0)
+    tau_max = np.asarray(robot.tau_max, float)
+    return np.minimum(tau_max, SATURATION_HOLD * g + SATURATION_OTHER * tau_max)
+
+
+def catalogue(robot, defn) -> tuple[Fault, ...]:
+    """The matrix's faults for `robot` on the bus `defn` (its rate, the drives' command
+    timeout, the firmware's watchdog bounds): sized from them, in cycles."""
     n = robot.n
     j = min(2, n - 1)  # the elbow on the default arm: the joint the paper shows most
+    rate = defn.rate
+    dog = defn.watchdog
+    fb, timeout = dog.feedback, defn.timeout_cycles
+    ms = 1e3 / rate
+
+    def t(c):
+        return f"{c} cycles ({c * ms:.3g} ms)"
+
+    p = loss_rate(n, int(round(AFTER * rate)), fb)
+    off = 3 * timeout
+    v_stuck = stuck_speed(robot, defn, j)
     return (
-        Fault("can_loss_random", "bus", "1 % of all frames lost, both directions, at random",
-              "track", "a drive's feedback missing 3 cycles running is a 10⁻⁶ event, and a "
-              "command 10 running (the drives' timeout) never happens", bus={"loss": 0.01}),
-        Fault("can_loss_burst", "bus", "every frame lost for 6 ms: longer than the firmware's "
-              "feedback bound (3 ms), shorter than the drives' command timeout (10 ms)", "hold",
-              "the feedback watchdog (3 ms) holds; the drives, commanded again within their "
-              "10 ms, do not fault", bus={"burst": 0.006}),
-        Fault("bus_off", "bus", "every frame lost for 30 ms: the drives time out and brake",
-              "fault", "past the drives' 10 ms command timeout they latch TIMEOUT and brake; "
-              "their fault bits are a FAULT", bus={"burst": 0.030}),
+        Fault("can_loss_random", "bus", f"{100 * p:.2g} % of all frames lost, both "
+              "directions, at random", "track", f"the rate is such that a drive's feedback "
+              f"missing {fb} cycles running (its bound) during the run has a chance below "
+              f"{100 * LOSS_HOLD_CHANCE:g} %, and a command missing {timeout} running (the "
+              "drives' timeout) far less", bus={"loss": p}),
+        Fault("can_loss_short", "bus", f"every frame lost for {t(fb - 1)}: a cycle shorter "
+              f"than the firmware's feedback bound ({t(fb)})", "track", "every drive's "
+              "feedback age stays below its bound, the drives hold their last command",
+              bus={"burst_cycles": fb - 1}),
+        Fault("can_loss_burst", "bus", f"every frame lost for {t(fb + 1)}: a cycle longer "
+              f"than the firmware's feedback bound ({t(fb)}), a cycle shorter than the "
+              f"drives' command timeout ({t(timeout)}, at least the bound + 2 cycles)", "hold",
+              "the feedback watchdog holds; the drives, commanded again within their "
+              "timeout, do not fault", bus={"burst_cycles": fb + 1}),
+        Fault("bus_off", "bus", f"every frame lost for {t(off)}: three times the drives' "
+              "command timeout", "fault", "past their timeout the drives latch TIMEOUT and "
+              "brake; their fault bits are a FAULT", bus={"burst_cycles": off}),
         Fault("delay_jitter", "bus", "5 % of the feedback frames a cycle late, and a "
               "second step of measurement delay in the plant", "track",
-              "a frame one cycle late is within each drive's 3-cycle feedback bound; the "
+              f"a frame one cycle late is within each drive's {fb}-cycle feedback bound; the "
               "gains keep the loop stable with a step more of delay (docs/stability.md)",
               plant={"delay_steps": 2}, bus={"jitter": 0.05}),
         Fault("encoder_jump", "bus", f"joint {j + 1}'s position jumps by 20 mrad for one "
@@ -93,29 +170,33 @@ def catalogue(robot) -> tuple[Fault, ...]:
               "detect, nothing may break — unless the fault-free error there plus 20 mrad is "
               "past e_max: then the tracking watch holds", adds_error=0.02,
               bus={"glitch_joint": j, "glitch": 0.02, "glitch_cycles": 1}),
-        Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the fault on",
-              "fault", "the firmware's stuck-encoder test (the joint was moving, its bits stop "
-              "where it cannot have stopped) opens the loop: FAULT, drives off, brakes",
-              bus={"stuck_joint": j}),
+        Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the first cycle "
+              f"it moves at {v_stuck:.3g} rad/s ({STUCK_MARGIN:g} × what the stuck-encoder "
+              "test catches at this rate and encoder)", "fault", "the firmware's test (the "
+              "joint was moving, its bits stop where it cannot have stopped) opens the loop: "
+              "FAULT, drives off, brakes", bus={"stuck_joint": j, "stuck_speed": v_stuck}),
         Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
               "1.5 mrad counts are far inside e_max, and slow motion between counts is not a "
               "stuck encoder (the test learns the quantum)",
               plant={"encoder_resolution": 2 * np.pi / 4096}),
         Fault("drive_silent", "bus", f"drive {j + 1} stops answering (no feedback, commands "
-              "ignored)", "fault", "its feedback age passes 3 ms (HOLD), then 50 ms "
-              "(FEEDBACK_LOST): FAULT", bus={"silent_joint": j}),
+              "ignored)", "fault", f"its feedback age passes {t(fb)} (HOLD), then "
+              f"{t(dog.feedback_lost)} (FEEDBACK_LOST): FAULT", bus={"silent_joint": j}),
         Fault("host_link_loss", "link", "the setpoint stream stops", "hold",
-              "no setpoint for 5 ms: the setpoint watchdog holds", link={"stop_stream": True}),
+              f"no setpoint for {t(dog.setpoint)}: the setpoint watchdog holds",
+              link={"stop_stream": True}),
         Fault("forged_commands", "link", "DISARM and a controller change, sent "
               "unsigned, wrongly signed and replayed", "track", "the signed link refuses all "
               "six: nothing changes", link={"forge": True}),
         Fault("nan_setpoint", "link", "one setpoint with a NaN", "fault",
               "a non-finite setpoint is a FAULT in the cycle it arrives",
               link={"nan_joint": j}),
-        Fault("torque_saturation", "bus", "the drives clip at 60 % of their torque limit",
-              "track", "after the fault the motion needs at most 47 % of τ_max (joint 5): the "
-              "clip never acts — a drive limit below the firmware's is harmless, no more",
-              bus={"limit_scale": 0.6}),
+        Fault("torque_saturation", "bus", "the drives clip at what holds the arm anywhere on "
+              f"the path ({SATURATION_HOLD:g} × its largest gravity torque, payload on, + "
+              f"{100 * SATURATION_OTHER:g} % of τ_max), below what the motion needs",
+              "hold", "where the fault-free run needs more than the clip the joint falls "
+              "behind: the tracking watch holds, and the clip holds the arm there (where it "
+              "never needs more: track)", bus={"saturate": True}),
         Fault("payload_drop", "plant", "the 1 kg payload released while moving", "track",
               "the UDEs re-estimate d̂ within k; PD+FF's error from the payload goes away",
               events=((0.0, "payload_attached", False),)),
@@ -227,7 +308,7 @@ class Injector:
     its reaction). `k_fault`: the cycle the fault starts at."""
 
     def __init__(self, fault: Fault, k_fault: int, rate: float, defn, db, supervisor,
-                 seed: int = 0):
+                 seed: int = 0, clip=None):
         self.f, self.k0, self.rate, self.defn = fault, k_fault, rate, defn
         self.rng = np.random.default_rng(seed)
         self.sup = supervisor
@@ -236,6 +317,8 @@ class Injector:
         self.fb_msg = [db.get_message_by_name(f"FB_J{j + 1}") for j in range(defn.n)]
         self.held: list = []          # feedback frames held back a cycle (jitter)
         self.stuck_at: float | None = None
+        self.stuck_k: int | None = None   # the cycle the encoder stuck in
+        self.clip = clip                  # the drives' torque limit from the fault on
         self.ramp = None              # the supervisor's stop: (q, qd, qdd) rows from its cycle
         self.ramp_k = 0
         self.fw_states: list[int] = []
@@ -246,8 +329,7 @@ class Injector:
         self.forged_sent = 0
         self.rejected_before: dict | None = None
         self.rejected_after: dict | None = None
-        bus = fault.bus
-        self.burst = (k_fault, k_fault + int(round(bus.get("burst", 0.0) * rate)))
+        self.burst = (k_fault, k_fault + int(fault.bus.get("burst_cycles", 0)))
 
     def _active(self, k: int) -> bool:
         return k >= self.k0
@@ -305,7 +387,9 @@ class Injector:
         values = msg.decode(data, decode_choices=False, scaling=True)
         if stuck:
             if self.stuck_at is None:
-                self.stuck_at = values["Position"]
+                if abs(values["Velocity"]) < bus.get("stuck_speed", 0.0):
+                    return data   # not yet as fast as the fault asks
+                self.stuck_at, self.stuck_k = values["Position"], k
             values["Position"] = self.stuck_at
             values["Velocity"] = 0.0
         else:
@@ -327,8 +411,8 @@ class Injector:
         self.fw_states.append(int(state.state))
         self.reasons.append(int(state.reason))
         if k == self.k0:
-            if "limit_scale" in self.f.bus:
-                rig.drives.limit = rig.drives.limit * self.f.bus["limit_scale"]
+            if self.clip is not None:
+                rig.drives.limit = np.minimum(rig.drives.limit, self.clip)
             if self.f.link.get("forge"):
                 self.rejected_before = dict(rig.link.rejected)
                 self._forge(rig)
@@ -387,8 +471,6 @@ class Injector:
 
 
 # -- the matrix ----------------------------------------------------------------------------------
-AFTER = 0.8  # s of the run after the fault starts
-SCENARIO = "static"  # moving, with the payload on (the payload can be dropped)
 
 
 def _plant_overrides(robot, fault: Fault) -> dict:
@@ -412,9 +494,10 @@ def fault_cycle(bench) -> int:
 
 
 def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
-             seed: int = 0, supervise: bool = True, base_e=None) -> tuple[Cell, object]:
+             seed: int = 0, supervise: bool = True, base=None) -> tuple[Cell, object]:
     """One fault × controller through the rig; `fault` None is the fault-free run. `baseline`
-    the fault-free run's peak error, `base_e` its error signal (K, n)."""
+    the fault-free run's peak error, `base` its signals (e, qd, tau, q: (K, n)), from which
+    some expectations and the saturation's clip are derived."""
     import tempfile
     from pathlib import Path
 
@@ -441,18 +524,23 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     sup = Supervisor(Limits.of(robot), supervisor_config(
         robot.config.sections.get("supervisor")), rate=s.rate) if supervise else None
     defn = bus_definition(robot, s.rate)
+    clip = None
+    if f.bus.get("saturate"):
+        if base is None:
+            raise ModelError(f"{f.name}: the clip is derived from the fault-free run: none given")
+        clip = saturation_clip(robot, plant_params, np.asarray(base["q"])[k0:])
     with tempfile.TemporaryDirectory(prefix="tvude-faults-") as tmp:
         write_bus(defn, tmp)
         db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))
         with PlantFMU(bench.fmu, plant_params, step=1.0 / s.rate) as plant, \
                 Rig(defn, db, plant, list(firmware_cmd)) as rig:
             plant.set_input("payload_attached", s.payload > 0)
-            inj = Injector(f, k0, s.rate, defn, db, sup, seed)
+            inj = Injector(f, k0, s.rate, defn, db, sup, seed, clip)
             rig.inject = inj
             kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
             run = rig.run(controller, sp, events, **kw)
     e_max = sup.cfg.e_max if sup is not None else SupervisorConfig().e_max
-    return _cell(robot, f, controller, run, inj, k0, baseline, e_max, base_e), run
+    return _cell(robot, f, controller, run, inj, k0, baseline, e_max, base), run
 
 
 def _takes_gains(rig) -> bool:
@@ -462,7 +550,7 @@ def _takes_gains(rig) -> bool:
 
 
 def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
-          baseline: float | None, e_max: float, base_e=None) -> Cell:
+          baseline: float | None, e_max: float, base=None) -> Cell:
     sig = run.signals
     q, q_des = sig["q"], sig["q_des"]
     end = inj.reaction_k if inj.reaction_k is not None else len(q)
@@ -488,7 +576,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
     if end < len(q):
         drift = float(np.abs(q[end:] - q[end]).max())
     reaction = inj.reaction()
-    expected = f.expectation(controller, base_e, k0, e_max)
+    expected = f.expectation(controller, base, k0, e_max, inj.clip)
     if reaction == "track" and peak > (baseline or 0.0) + TRACK_FRACTION * e_max:
         reaction = "degraded"
     detail = []
@@ -507,6 +595,14 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         detail.append("rejected " + ", ".join(f"{k} {v}" for k, v in got.items() if v))
     if inj.dropped:
         detail.append(f"{inj.dropped} frames dropped")
+    if inj.stuck_k is not None:
+        j = f.bus["stuck_joint"]
+        detail.append(f"stuck {inj.stuck_k - k0} cycles after the fault at "
+                      f"{abs(sig['qd'][inj.stuck_k, j]):.3f} rad/s")
+    if inj.clip is not None and base is not None:
+        need = np.abs(np.asarray(base["tau"])[k0:]).max(axis=0)
+        detail.append("clip " + "/".join(f"{c:.2f}" for c in inj.clip) + " N·m, needed "
+                      + "/".join(f"{x:.2f}" for x in need))
     if end < len(q):
         detail.append(f"reacted {end - k0} cycles after the fault; then moved "
                       f"{drift * 1e3:.2f} mrad")
@@ -519,9 +615,11 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
                progress=None, announce=None, seed: int = 0) -> tuple[list[Cell], dict]:
     """Every fault (or those `names`) × controller, after a fault-free run per controller
     (the track criterion's reference)."""
+    from tvude.codegen.bus import bus_definition
+
     from .experiments import prepare
 
-    faults = catalogue(robot)
+    faults = catalogue(robot, bus_definition(robot, settings.rate))
     if names:
         known = {f.name: f for f in faults}
         bad = [x for x in names if x not in known]
@@ -537,7 +635,6 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
         if progress:
             progress(label, 0.0)
         base, base_run = run_cell(bench, None, c, firmware_cmd, None, seed)
-        base_e = base_run.signals["e"]
         done += 1
         if progress:
             progress(label, 1.0)
@@ -547,7 +644,7 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
                 progress(label, 0.0)
             try:
                 cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed,
-                                   base_e=base_e)
+                                   base=base_run.signals)
             except ModelError as exc:   # the cell failed to run: recorded, the matrix goes on
                 cell = Cell(f.name, c, f.expectation(c), "error", float("nan"), [], False, -1,
                             str(exc), base.peak_e)
@@ -560,9 +657,11 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
                                                    f"  ✗ expected {cell.expected}") +
                          (f"  ({cell.detail})" if cell.detail else ""))
     s = bench.settings
+    defn = bus_definition(robot, s.rate)
     meta = {"rate_hz": s.rate, "delay_steps": s.delay_steps, "scenario": SCENARIO,
             "fault_at_s": FAULT_AT, "after_s": AFTER, "track_fraction_of_e_max": TRACK_FRACTION,
-            "robot": robot.name, "seed": seed}
+            "feedback_bound_cycles": defn.watchdog.feedback,
+            "drive_timeout_cycles": defn.timeout_cycles, "robot": robot.name, "seed": seed}
     return cells, meta
 
 

@@ -12,11 +12,13 @@ A cycle (the hard path, every tick, heap locked with the C core):
 At a lower rate, TELEMETRY_DECIMATION cycles apart: the telemetry datagram (every cycle in the
 rig). On transitions only: enable/disable frames.
 
-Watchdog bounds, from the rate (fw_build.RATE_HZ): a setpoint older than SETPOINT_MS, or a drive
-whose feedback is missing for FEEDBACK_MS (each drive's own age, fw_feedback: a frame late by
-less than that, on any drive, keeps tracking), puts TRACKING/ARMED into HOLD on that cycle;
-HOLD holds the last good setpoint (zero velocity and acceleration: the core's gravity
-compensation and damping act); a drive's feedback missing for FEEDBACK_LOST_MS in HOLD is a
+Watchdog bounds, in cycles, from the generated bus codec (tvude_bus; codegen/watchdog.py: a
+time or a least number of cycles, whichever is longer, at the build's rate): a setpoint older
+than SETPOINT_CYCLES, or a drive whose feedback is missing for FEEDBACK_CYCLES (each drive's
+own age, fw_feedback: a frame late by less than that, on any drive, keeps tracking), puts
+TRACKING/ARMED into HOLD on that cycle; HOLD holds the last good setpoint (zero velocity and
+acceleration: the core's gravity compensation and damping act); a drive's feedback missing
+for FEEDBACK_LOST_CYCLES in HOLD is a
 FAULT. A drive fault bit, a STOP frame, or a non-finite value is a FAULT, latched until RESET;
 the torques are then the core's safe state (gravity compensation with damping), zero after a
 STOP. A stuck encoder (fw_feedback.StuckEncoder; in C, tvude.Feedback) is a FAULT with the
@@ -72,6 +74,7 @@ from fw_states import (
 )
 from fw_stats import Stats
 from micropython import const
+from tvude_bus import FEEDBACK_CYCLES, FEEDBACK_LOST_CYCLES, HOST_LOST_CYCLES, SETPOINT_CYCLES
 from tvude_mav import (
     ARM_CMD_COMPLIANT,
     ARM_CMD_HOLD,
@@ -96,10 +99,6 @@ from tvude_mav import (
     PARAM_SET_PARAM_VALUE,
 )
 
-SETPOINT_MS = const(5)
-FEEDBACK_MS = const(3)
-FEEDBACK_LOST_MS = const(50)
-HOST_LOST_MS = const(1500)   # no host HEARTBEAT this long while ARMED/TRACKING: HOLD
 AGE_CAP = const(1 << 20)
 FIFO = const(32)             # setpoints buffered (one consumed a cycle)
 FIFO_FULL = tvmav.FIFO_FULL
@@ -120,17 +119,6 @@ T_BOUND = b"PARAM_SET refused: above the stability bound"
 T_LIVE = b"PARAM_SET refused: not live, IDLE only"
 T_CORE = b"PARAM_SET refused by the core's check"
 T_COMPLIANT = b"PARAM_SET refused: compliant reaction on"
-
-
-def cycles(ms, least):
-    c = RATE_HZ * ms // 1000
-    return c if c > least else least
-
-
-SETPOINT_CYCLES = cycles(SETPOINT_MS, 3)
-FEEDBACK_CYCLES = cycles(FEEDBACK_MS, 2)
-FEEDBACK_LOST_CYCLES = cycles(FEEDBACK_LOST_MS, 10)
-HOST_LOST_CYCLES = cycles(HOST_LOST_MS, 10)
 
 
 class App:

@@ -70,15 +70,41 @@ def constants(robot, rate: float, q_scale: float, tau_scale: float) -> dict:
             "ENC_VMAX": [int(x) for x in vmax], "ENC_DT_MAX": [int(x) for x in dt_max]}
 
 
-def speed_detected(robot, rate: float, q_scale: float, quantum: float) -> np.ndarray:
+def speed_detected(robot, rate: float, q_scale: float, quantum: float,
+                   tau_scale: float = 1e-3) -> np.ndarray:
     """The slowest speed (rad/s) per joint at which a sticking encoder is caught, with the
-    encoder's quantum `quantum` (rad), steps every cycle: the stopping distance at the
-    budget's deceleration, from the speed bound (step − quantum)/T − a T/2, exceeds two quanta."""
-    c = constants(robot, rate, q_scale, 1e-3)
+    encoder's quantum `quantum` (rad): the joint stepping the same number of bus quanta every
+    cycle, then its bits frozen, no braking commanded, in the firmware's own integers
+    (fw_feedback.StuckEncoder). Its speed bound is the step less a quantum less half a cycle
+    of the allowed deceleration; each cycle after, the distance it must have gone grows by the
+    bound less half a cycle's deceleration, until the bound is within a cycle's deceleration
+    of zero ("it may have stopped": the rest is not counted). Caught when that distance
+    reaches two quanta. At a low rate a cycle's deceleration is most of the speed: 0.30 rad/s
+    on the default arm's elbow at 250 Hz (19-bit encoders), 0.086 at 1 kHz; inf: never (a
+    quantum is more than the joint can move in a cycle)."""
+    c = constants(robot, rate, q_scale, tau_scale)
     f = 1 << c["ENC_SHIFT"]
-    a = np.asarray(c["ENC_A"], float) / f * q_scale * rate * rate     # rad/s²
-    # (v − quantum/T − a T/2)² / (2a) = 2 quantum
-    return np.sqrt(4 * a * quantum) + a / (2 * rate) + quantum * rate
+    quanta = max(1, round(quantum / q_scale))
+    out = np.full(robot.n, np.inf)
+    for j in range(robot.n):
+        a = c["ENC_A"][j]
+        for step in range(quanta, c["ENC_VMAX"][j] + 1):
+            if _caught(step, quanta, a, f):
+                out[j] = step * q_scale * rate
+                break
+    return out
+
+
+def _caught(step: int, quanta: int, a: int, f: int) -> bool:
+    """fw_feedback.StuckEncoder's _moved (dt = 1) and _coast, cycle after cycle."""
+    v = (step - quanta) * f - a // 2
+    x = 0
+    while v > a:
+        x += v - a // 2
+        v -= a
+        if x >= 2 * quanta * f:
+            return True
+    return False
 
 
 def render(robot, rate: float, q_scale: float, tau_scale: float) -> list[str]:

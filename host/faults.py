@@ -83,7 +83,7 @@ class Fault:
         return out
 
 
-STUCK_MARGIN = 1.5       # × the stuck-encoder test's detectable speed: the elbow sticks there
+STUCK_MARGIN = 1.1       # × the stuck-encoder test's detectable speed: the encoder sticks there
 SATURATION_HOLD = 1.1    # the clip: × the largest gravity torque along the path, ...
 SATURATION_OTHER = 0.1   # ... + this × τ_max (the stuck-encoder test's unknown-torque budget)
 SATURATION_SHORT = 0.05  # a demand this far (× the clip) above it: the joint falls behind
@@ -98,15 +98,27 @@ def loss_rate(n: int, cycles: int, bound: int) -> float:
     return min(LOSS_RATE, (LOSS_HOLD_CHANCE / (n * cycles)) ** (1.0 / bound))
 
 
-def stuck_speed(robot, defn, joint: int) -> float:
-    """The speed (rad/s) the matrix's encoder sticks at: STUCK_MARGIN × what the firmware's
-    test catches at this rate, with the plant's encoder (codegen/stuck_encoder.py)."""
+def stuck_speeds(robot, defn) -> np.ndarray:
+    """Per joint, the speed (rad/s) the matrix's encoder sticks at: STUCK_MARGIN × what the
+    firmware's test catches at this rate with the plant's encoders (codegen/stuck_encoder)."""
     from tvude.codegen.stuck_encoder import speed_detected
     from tvude.fmu.plant import plant_values
 
-    quantum = max(float(plant_values(robot)["encoder_resolution"]), defn.scales["q_scale"])
-    return STUCK_MARGIN * float(speed_detected(robot, defn.rate, defn.scales["q_scale"],
-                                               quantum)[joint])
+    res = np.broadcast_to(np.asarray(plant_values(robot)["encoder_resolution"], float), robot.n)
+    q_scale = defn.scales["q_scale"]
+    return STUCK_MARGIN * np.array([speed_detected(robot, defn.rate, q_scale, max(r, q_scale),
+                                                   defn.scales["tau_scale"])[j]
+                                    for j, r in enumerate(res)])
+
+
+def stuck_fault(fault: Fault, speeds, base_qd) -> Fault:
+    """`fault` with its joint and speed: of the joints, the one whose fault-free speed after
+    the fault reaches furthest past the speed it must stick at (`speeds`)."""
+    from dataclasses import replace
+
+    reach = np.abs(np.asarray(base_qd)).max(axis=0) / np.asarray(speeds)
+    j = int(np.argmax(reach))
+    return replace(fault, bus=dict(fault.bus, stuck_joint=j, stuck_speed=float(speeds[j])))
 
 
 def saturation_clip(robot, plant_params: dict, q_path) -> np.ndarray:
@@ -141,7 +153,6 @@ def catalogue(robot, defn) -> tuple[Fault, ...]:
 
     p = loss_rate(n, int(round(AFTER * rate)), fb)
     off = 3 * timeout
-    v_stuck = stuck_speed(robot, defn, j)
     return (
         Fault("can_loss_random", "bus", f"{100 * p:.2g} % of all frames lost, both "
               "directions, at random", "track", f"the rate is such that a drive's feedback "
@@ -170,11 +181,12 @@ def catalogue(robot, defn) -> tuple[Fault, ...]:
               "detect, nothing may break — unless the fault-free error there plus 20 mrad is "
               "past e_max: then the tracking watch holds", adds_error=0.02,
               bus={"glitch_joint": j, "glitch": 0.02, "glitch_cycles": 1}),
-        Fault("encoder_stuck", "bus", f"joint {j + 1}'s position frozen from the first cycle "
-              f"it moves at {v_stuck:.3g} rad/s ({STUCK_MARGIN:g} × what the stuck-encoder "
-              "test catches at this rate and encoder)", "fault", "the firmware's test (the "
+        Fault("encoder_stuck", "bus", "a joint's position frozen from the first cycle it moves "
+              f"at {STUCK_MARGIN:g} × the speed the stuck-encoder test catches at this rate "
+              "and encoder (codegen/stuck_encoder.speed_detected); the joint: the one whose "
+              "fault-free run goes furthest past that", "fault", "the firmware's test (the "
               "joint was moving, its bits stop where it cannot have stopped) opens the loop: "
-              "FAULT, drives off, brakes", bus={"stuck_joint": j, "stuck_speed": v_stuck}),
+              "FAULT, drives off, brakes", bus={"stuck_joint": j, "stuck_margin": STUCK_MARGIN}),
         Fault("quantisation", "plant", "encoders of 12 bits (4096 counts a turn)", "track",
               "1.5 mrad counts are far inside e_max, and slow motion between counts is not a "
               "stuck encoder (the test learns the quantum)",
@@ -529,6 +541,8 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
         if base is None:
             raise ModelError(f"{f.name}: the clip is derived from the fault-free run: none given")
         clip = saturation_clip(robot, plant_params, np.asarray(base["q"])[k0:])
+    if "stuck_margin" in f.bus and base is not None:
+        f = stuck_fault(f, stuck_speeds(robot, defn), np.asarray(base["qd"])[k0:])
     with tempfile.TemporaryDirectory(prefix="tvude-faults-") as tmp:
         write_bus(defn, tmp)
         db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))

@@ -506,10 +506,12 @@ def fault_cycle(bench) -> int:
 
 
 def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
-             seed: int = 0, supervise: bool = True, base=None) -> tuple[Cell, object]:
+             seed: int = 0, supervise: bool = True, base=None,
+             after: float = AFTER) -> tuple[Cell, object]:
     """One fault × controller through the rig; `fault` None is the fault-free run. `baseline`
     the fault-free run's peak error, `base` its signals (e, qd, tau, q: (K, n)), from which
-    some expectations and the saturation's clip are derived."""
+    some expectations and the saturation's clip are derived; `after` the seconds run after the
+    fault (the matrix: AFTER)."""
     import tempfile
     from pathlib import Path
 
@@ -526,7 +528,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     robot = bench.robot
     sp, _, events, plant_params = run_setup(bench, SCENARIO)
     k0 = fault_cycle(bench)
-    K = min(len(sp.t), k0 + int(round(AFTER * s.rate)))
+    K = min(len(sp.t), k0 + int(round(after * s.rate)))
     sp = Setpoints(sp.t[:K], sp.q[:K], sp.qd[:K], sp.qdd[:K])
     none = Fault("none", "-", "no fault", "track")
     f = fault or none
@@ -553,6 +555,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
             rig.inject = inj
             kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
             run = rig.run(controller, sp, events, **kw)
+    run.meta["stuck_k"] = inj.stuck_k   # the cycle an encoder stuck in (None: none)
     e_max = sup.cfg.e_max if sup is not None else SupervisorConfig().e_max
     return _cell(robot, f, controller, run, inj, k0, baseline, e_max, base), run
 

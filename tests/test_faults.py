@@ -44,19 +44,28 @@ def bench(default_arm, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def baseline(bench, fw_cmd):
+def reference(bench, fw_cmd):
+    """The fault-free run: its peak error and signals (some faults are sized from them)."""
     cell, run = faults.run_cell(bench, None, CONTROLLER, fw_cmd, None)
     assert cell.ok, cell
-    return cell.peak_e
+    return cell.peak_e, run.signals
 
 
-def cell(bench, fw_cmd, baseline, name):
-    fault = {f.name: f for f in faults.catalogue(bench.robot)}[name]
-    return faults.run_cell(bench, fault, CONTROLLER, fw_cmd, baseline)
+@pytest.fixture(scope="module")
+def baseline(reference):
+    return reference[0]
 
 
-def test_forged_commands_are_refused_and_counted(bench, fw_cmd, baseline):
-    c, run = cell(bench, fw_cmd, baseline, "forged_commands")
+def cell(bench, fw_cmd, reference, name):
+    from tvude.codegen.bus import bus_definition
+
+    defn = bus_definition(bench.robot, bench.settings.rate)
+    fault = {f.name: f for f in faults.catalogue(bench.robot, defn)}[name]
+    return faults.run_cell(bench, fault, CONTROLLER, fw_cmd, reference[0], base=reference[1])
+
+
+def test_forged_commands_are_refused_and_counted(bench, fw_cmd, reference, baseline):
+    c, run = cell(bench, fw_cmd, reference, "forged_commands")
     assert c.ok, c
     # two forged commands of each kind: unsigned, another key, an old timestamp
     for kind in ("unsigned 2", "signature 2", "replay 2"):
@@ -64,25 +73,28 @@ def test_forged_commands_are_refused_and_counted(bench, fw_cmd, baseline):
     assert c.peak_e <= baseline * 1.01 + 1e-6   # nothing they asked for happened
 
 
-def test_host_link_loss_holds_within_the_watchdog_bound(bench, fw_cmd, baseline):
-    c, run = cell(bench, fw_cmd, baseline, "host_link_loss")
+def test_host_link_loss_holds_within_the_watchdog_bound(bench, fw_cmd, reference):
+    c, run = cell(bench, fw_cmd, reference, "host_link_loss")
     assert c.ok, c
     assert "SETPOINT_TIMEOUT" in c.detail
     state = run.meta["fw_state"]
     k0 = faults.fault_cycle(bench)
     held = int(np.argmax(state[k0:] == 4))
-    assert 1 <= held <= bench.settings.rate * 0.005 + 1   # SETPOINT_MS = 5 ms
+    from tvude.codegen.bus import bus_definition
+
+    bound = bus_definition(bench.robot, bench.settings.rate).watchdog.setpoint
+    assert 1 <= held <= bound + 1
 
 
-def test_a_nan_setpoint_faults_and_reaches_no_drive(bench, fw_cmd, baseline):
-    c, run = cell(bench, fw_cmd, baseline, "nan_setpoint")
+def test_a_nan_setpoint_faults_and_reaches_no_drive(bench, fw_cmd, reference):
+    c, run = cell(bench, fw_cmd, reference, "nan_setpoint")
     assert c.ok, c
     assert "NONFINITE" in c.detail
     assert np.isfinite(run.signals["tau_drive"]).all()
 
 
-def test_a_bus_off_brakes_the_arm_instead_of_dropping_it(bench, fw_cmd, baseline):
-    c, run = cell(bench, fw_cmd, baseline, "bus_off")
+def test_a_bus_off_brakes_the_arm_instead_of_dropping_it(bench, fw_cmd, reference):
+    c, run = cell(bench, fw_cmd, reference, "bus_off")
     assert c.ok, c
     assert not c.limit_crossed
     k0 = faults.fault_cycle(bench)
@@ -90,8 +102,8 @@ def test_a_bus_off_brakes_the_arm_instead_of_dropping_it(bench, fw_cmd, baseline
     assert sag < 0.02, f"the arm moved {sag:.3f} rad after the bus went off"
 
 
-def test_payload_drop_keeps_tracking(bench, fw_cmd, baseline):
-    c, _ = cell(bench, fw_cmd, baseline, "payload_drop")
+def test_payload_drop_keeps_tracking(bench, fw_cmd, reference):
+    c, _ = cell(bench, fw_cmd, reference, "payload_drop")
     assert c.ok, c
     assert c.reaction == "track"
 
@@ -129,7 +141,7 @@ def test_an_unknown_fault_is_one_line(fw_cmd, tmp_path, capsys):
 # -- the firmware's feedback supervision, cycle by cycle (fw_rig_driver, the real firmware) --
 N = 6
 Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]
-FEEDBACK_CYCLES = 3          # fw_app: FEEDBACK_MS = 3 ms at 1 kHz
+FEEDBACK_CYCLES = 3          # the firmware's bound at 1 kHz (codegen/watchdog.py): checked below
 R_FEEDBACK_TIMEOUT, R_ENCODER_STUCK = 0x02, 0x4000
 QUANTUM = 2 * np.pi / 2**19  # the default arm's encoder (fmu/plant.py encoder_resolution)
 
@@ -179,6 +191,10 @@ def test_late_frames_on_every_drive_keep_tracking(fw):
 
 
 def test_one_silent_drive_holds_within_the_bound(fw):
+    from tvude.codegen.bus import bus_definition
+    from tvude.codegen.model import load_robot
+
+    assert bus_definition(load_robot(None), 1000.0).watchdog.feedback == FEEDBACK_CYCLES
     _tracking(fw)
     states = [_cycle(fw, Q, joints=[0, 1, 3, 4, 5])[2] for _ in range(FEEDBACK_CYCLES + 1)]
     assert [t.state for t in states] == ["TRACKING"] * (FEEDBACK_CYCLES - 1) + ["HOLD"] * 2
@@ -249,21 +265,23 @@ def test_a_joint_that_stops_as_it_can_is_not_stuck(fw):
     assert not enables
 
 
-def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, baseline):
-    """The matrix's cell in the rig: FAULT (ENCODER_STUCK) within a few cycles; the brakes
-    hold the arm where it was (no limit crossed, it moves less than a mrad after)."""
-    c, run = cell(bench, fw_cmd, baseline, "encoder_stuck")
+def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, reference):
+    """The matrix's cell in the rig: the encoder sticks once its joint moves at 1.1 × the
+    detectable speed; FAULT (ENCODER_STUCK) within a few cycles; the brakes hold the arm where
+    it was (no limit crossed, it moves less than 5 mrad after)."""
+    c, run = cell(bench, fw_cmd, reference, "encoder_stuck")
     assert c.ok, c
     assert "ENCODER_STUCK" in c.detail
-    k0 = faults.fault_cycle(bench)
+    ks = run.meta["stuck_k"]
+    assert ks is not None and ks >= faults.fault_cycle(bench)
     state = run.meta["fw_state"]
-    assert int(np.argmax(state[k0:] == 5)) <= 5
+    assert (state[:ks] != 5).all() and int(np.argmax(state[ks:] == 5)) <= 5
     q = run.signals["q"]
-    assert np.abs(q[k0:] - q[k0]).max() < 0.005
+    assert np.abs(q[ks:] - q[ks]).max() < 0.005
 
 
-def test_delay_jitter_cell_keeps_tracking(bench, fw_cmd, baseline):
-    c, _ = cell(bench, fw_cmd, baseline, "delay_jitter")
+def test_delay_jitter_cell_keeps_tracking(bench, fw_cmd, reference):
+    c, _ = cell(bench, fw_cmd, reference, "delay_jitter")
     assert c.ok and c.reaction == "track", c
 
 

@@ -277,9 +277,17 @@ MUTANTS: tuple[Mutant, ...] = (
       "if (m[5] && verdict != OK_SIGNED) {", "if (0) {",
       ("tests/test_firmware_mavlink.py::"
        "test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks",)),
-    M("fw-setpoint-watchdog-ten-times-late", "firmware/app/fw_app.py",
-      "SETPOINT_MS = const(5)", "SETPOINT_MS = const(50)",
+    M("fw-setpoint-watchdog-ten-times-late", "codegen/watchdog.py",
+      '"setpoint": (0.005, 3,', '"setpoint": (0.05, 3,',
       ("tests/test_firmware_rig.py::test_setpoint_stream_stopped_holds_within_the_bound",)),
+    M("drive-timeout-no-margin-over-the-feedback-bound", "codegen/watchdog.py",
+      "COMMAND_MARGIN_CYCLES = 2 ", "COMMAND_MARGIN_CYCLES = 0 ",
+      ("tests/test_watchdog.py::"
+       "test_each_bound_is_its_time_or_its_least_cycles_whichever_is_longer",)),
+    M("watchdog-bound-rounded-not-ceiled", "codegen/watchdog.py",
+      "return max(int(least), math.ceil(seconds * rate - EPS))",
+      "return max(int(least), round(seconds * rate))",
+      ("tests/test_watchdog.py::test_the_values_at_250_1000_and_2000_hz",)),
 )
 
 

@@ -337,6 +337,7 @@ class Injector:
         self.reasons: list[int] = []
         self.reaction_k: int | None = None
         self.trip = None
+        self.pre_trip = None          # the supervisor tripped before the fault
         self.dropped = 0
         self.forged_sent = 0
         self.rejected_before: dict | None = None
@@ -437,6 +438,8 @@ class Injector:
         if sup.state != RUNNING and state.state == 3 and sup.trip is None:
             sup.go(RUNNING, "firmware TRACKING", now, k)
         trip = sup.observe(state, now)
+        if trip is not None and not self._active(k) and self.pre_trip is None:
+            self.pre_trip = trip   # the fault-free part already past a bound: no reference
         if trip is None or not self._active(k):
             return
         self.trip, self.reaction_k = trip, k
@@ -472,6 +475,8 @@ class Injector:
 
     # -- what happened --------------------------------------------------------------------------
     def reaction(self) -> str:
+        if self.pre_trip is not None:
+            return "held before"   # the supervisor tripped before the fault: nothing to judge
         after = self.fw_states[self.k0:]
         if 5 in after:
             return "fault"
@@ -530,7 +535,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     k0 = fault_cycle(bench)
     K = min(len(sp.t), k0 + int(round(after * s.rate)))
     sp = Setpoints(sp.t[:K], sp.q[:K], sp.qd[:K], sp.qdd[:K])
-    none = Fault("none", "-", "no fault", "track")
+    none = Fault("fault_free", "-", "no fault: the reference of the track criterion", "track")
     f = fault or none
     plant_params = dict(plant_params, **_plant_overrides(robot, f))
     t0 = float(sp.t[k0])
@@ -594,9 +599,21 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         drift = float(np.abs(q[end:] - q[end]).max())
     reaction = inj.reaction()
     expected = f.expectation(controller, base, k0, e_max, inj.clip)
-    if reaction == "track" and peak > (baseline or 0.0) + TRACK_FRACTION * e_max:
+    if expected in ("track", "compliant") and reaction == "hold" and baseline is not None \
+            and baseline + TRACK_FRACTION * e_max > e_max and inj.trip is not None \
+            and inj.trip.watch == "tracking" and peak <= baseline + TRACK_FRACTION * e_max:
+        # the fault-free run leaves less than the stated degradation below e_max: the
+        # tracking watch holds within it, before the degradation (or the collision watch)
+        expected = "hold"
+        headroom = f"the fault-free peak {baseline * 1e3:.1f} mrad is within ½ e_max of e_max"
+    else:
+        headroom = ""
+    if reaction == "track" and baseline is not None and \
+            peak > baseline + TRACK_FRACTION * e_max:
         reaction = "degraded"
-    detail = []
+    detail = [headroom] if headroom else []
+    if inj.pre_trip is not None:
+        detail.append(f"supervisor {inj.pre_trip.watch} before the fault: {inj.pre_trip.cause}")
     if inj.trip is not None:
         detail.append(f"supervisor {inj.trip.watch}: {inj.trip.cause}")
     from .supervisor import LATCHED_REASONS, reason_text
@@ -652,6 +669,10 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
         if progress:
             progress(label, 0.0)
         base, base_run = run_cell(bench, None, c, firmware_cmd, None, seed)
+        cells.append(base)   # the reference: it must track too
+        if announce:
+            announce(f"    {base.reaction}" + ("" if base.ok else "  ✗ expected track") +
+                     (f"  ({base.detail})" if base.detail else ""))
         done += 1
         if progress:
             progress(label, 1.0)

@@ -631,7 +631,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         detail.append(f"{inj.dropped} frames dropped")
     if inj.stuck_k is not None:
         j = f.bus["stuck_joint"]
-        detail.append(f"stuck {inj.stuck_k - k0} cycles after the fault at "
+        detail.append(f"joint {j + 1} stuck {inj.stuck_k - k0} cycles after the fault at "
                       f"{abs(sig['qd'][inj.stuck_k, j]):.3f} rad/s")
     if inj.clip is not None and base is not None:
         need = np.abs(np.asarray(base["tau"])[k0:]).max(axis=0)

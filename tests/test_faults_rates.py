@@ -85,7 +85,7 @@ def _cell(rate: float, after: float, name: str):
 
 
 def test_a_burst_past_the_feedback_bound_holds_without_the_drives_timing_out_at_250_hz():
-    cell, run, bench, defn = _cell(250.0, 0.3, "can_loss_burst")
+    cell, run, bench, defn = _cell(250.0, 0.8, "can_loss_burst")
     assert (defn.watchdog.feedback, defn.timeout_cycles) == (2, 4)
     assert cell.reaction == "hold" and "FEEDBACK_TIMEOUT" in cell.detail
     assert "DRIVE_FAULT" not in cell.detail

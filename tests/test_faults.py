@@ -117,14 +117,18 @@ def test_tvude_faults_command(fw_cmd, tmp_path, capsys):
                  str(tmp_path / "f.json")])
     doc = json.loads((tmp_path / "f.json").read_text())
     assert code == 0, capsys.readouterr()
-    (only,) = doc["cells"]
+    reference, only = doc["cells"]     # the fault-free run is a row of the matrix too
     for key in ("fault", "controller", "expected", "reaction", "peak_e", "limit_crossed",
                 "nan", "samples_lost"):
         assert key in only
+    assert (reference["fault"], reference["reaction"], reference["ok"]) == ("fault_free",
+                                                                            "track", True)
     assert (only["fault"], only["controller"], only["reaction"]) == ("host_link_loss", "pd",
                                                                      "hold")
     assert doc["settings"]["rate_hz"] == 1000.0
-    assert (out / "faults.md").read_text().count("✓") == 1
+    assert (doc["settings"]["feedback_bound_cycles"], doc["settings"]["drive_timeout_cycles"]) \
+        == (3, 10)
+    assert (out / "faults.md").read_text().count("✓") == 2
     assert (out / "faults.png").stat().st_size > 0
     assert not list(out.glob("*.part*"))
 

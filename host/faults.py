@@ -438,9 +438,12 @@ class Injector:
         if sup.state != RUNNING and state.state == 3 and sup.trip is None:
             sup.go(RUNNING, "firmware TRACKING", now, k)
         trip = sup.observe(state, now)
-        if trip is not None and not self._active(k) and self.pre_trip is None:
+        # a fault in the plant's parameters (coarser encoders, other masses, more delay) acts
+        # from the start: what the supervisor sees before FAULT_AT is its reaction too
+        watched = self._active(k) or bool(self.f.plant)
+        if trip is not None and not watched and self.pre_trip is None:
             self.pre_trip = trip   # the fault-free part already past a bound: no reference
-        if trip is None or not self._active(k):
+        if trip is None or not watched:
             return
         self.trip, self.reaction_k = trip, k
         if trip.reaction == "stop":
@@ -477,7 +480,7 @@ class Injector:
     def reaction(self) -> str:
         if self.pre_trip is not None:
             return "held before"   # the supervisor tripped before the fault: nothing to judge
-        after = self.fw_states[self.k0:]
+        after = self.fw_states[0 if self.f.plant else self.k0:]
         if 5 in after:
             return "fault"
         if self.trip is not None:
@@ -638,8 +641,9 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         detail.append("clip " + "/".join(f"{c:.2f}" for c in inj.clip) + " N·m, needed "
                       + "/".join(f"{x:.2f}" for x in need))
     if end < len(q):
-        detail.append(f"reacted {end - k0} cycles after the fault; then moved "
-                      f"{drift * 1e3:.2f} mrad")
+        when = (f"{end - k0} cycles after the fault" if end >= k0 else
+                f"{k0 - end} cycles before FAULT_AT (a plant fault acts from the start)")
+        detail.append(f"reacted {when}; then moved {drift * 1e3:.2f} mrad")
     lost = int(len(q) - len(inj.fw_states))
     return Cell(f.name, controller, expected, reaction, peak, crossed, nan, lost,
                 "; ".join(detail), baseline)
@@ -665,7 +669,7 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
     total = len(controllers) * (len(faults) + 1)
     done = 0
     for c in controllers:
-        label = f"fault-free/{c} (1/{total})"
+        label = f"fault-free/{c} ({done + 1}/{total})"
         if progress:
             progress(label, 0.0)
         base, base_run = run_cell(bench, None, c, firmware_cmd, None, seed)

@@ -29,7 +29,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import pytest
 from fw_fixtures import skip_unless
 from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot

@@ -515,11 +515,12 @@ def fault_cycle(bench) -> int:
 
 def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline: float | None,
              seed: int = 0, supervise: bool = True, base=None,
-             after: float = AFTER) -> tuple[Cell, object]:
+             after: float = AFTER, reference_ok: bool = True) -> tuple[Cell, object]:
     """One fault × controller through the rig; `fault` None is the fault-free run. `baseline`
     the fault-free run's peak error, `base` its signals (e, qd, tau, q: (K, n)), from which
     some expectations and the saturation's clip are derived; `after` the seconds run after the
-    fault (the matrix: AFTER)."""
+    fault (the matrix: AFTER); `reference_ok` False: the fault-free run did not track, so the
+    cell has nothing to be judged by."""
     import tempfile
     from pathlib import Path
 
@@ -565,7 +566,11 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
             run = rig.run(controller, sp, events, **kw)
     run.meta["stuck_k"] = inj.stuck_k   # the cycle an encoder stuck in (None: none)
     e_max = sup.cfg.e_max if sup is not None else SupervisorConfig().e_max
-    return _cell(robot, f, controller, run, inj, k0, baseline, e_max, base), run
+    cell = _cell(robot, f, controller, run, inj, k0, baseline, e_max, base)
+    if not reference_ok:
+        cell.reaction = "no reference"
+        cell.detail = "the fault-free run did not track: nothing to judge by; " + cell.detail
+    return cell, run
 
 
 def _takes_gains(rig) -> bool:
@@ -603,7 +608,7 @@ def _cell(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
     reaction = inj.reaction()
     expected = f.expectation(controller, base, k0, e_max, inj.clip)
     if expected in ("track", "compliant") and reaction == "hold" and baseline is not None \
-            and baseline + TRACK_FRACTION * e_max > e_max and inj.trip is not None \
+            and (1 - TRACK_FRACTION) * e_max < baseline <= e_max and inj.trip is not None \
             and inj.trip.watch == "tracking" and peak <= baseline + TRACK_FRACTION * e_max:
         # the fault-free run leaves less than the stated degradation below e_max: the
         # tracking watch holds within it, before the degradation (or the collision watch)
@@ -686,7 +691,7 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
                 progress(label, 0.0)
             try:
                 cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed,
-                                   base=base_run.signals)
+                                   base=base_run.signals, reference_ok=base.ok)
             except ModelError as exc:   # the cell failed to run: recorded, the matrix goes on
                 cell = Cell(f.name, c, f.expectation(c), "error", float("nan"), [], False, -1,
                             str(exc), base.peak_e)

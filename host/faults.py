@@ -320,7 +320,7 @@ class Injector:
     its reaction). `k_fault`: the cycle the fault starts at."""
 
     def __init__(self, fault: Fault, k_fault: int, rate: float, defn, db, supervisor,
-                 seed: int = 0, clip=None):
+                 seed: int = 0, clip=None, k_watch: int = 0):
         self.f, self.k0, self.rate, self.defn = fault, k_fault, rate, defn
         self.rng = np.random.default_rng(seed)
         self.sup = supervisor
@@ -331,6 +331,7 @@ class Injector:
         self.stuck_at: float | None = None
         self.stuck_k: int | None = None   # the cycle the encoder stuck in
         self.clip = clip                  # the drives' torque limit from the fault on
+        self.k_watch = k_watch            # the supervisor watches from here (the settle's end)
         self.ramp = None              # the supervisor's stop: (q, qd, qdd) rows from its cycle
         self.ramp_k = 0
         self.fw_states: list[int] = []
@@ -435,7 +436,7 @@ class Injector:
         if sup is None:
             return
         now = k / self.rate
-        if sup.state != RUNNING and state.state == 3 and sup.trip is None:
+        if sup.state != RUNNING and state.state == 3 and sup.trip is None and k >= self.k_watch:
             sup.go(RUNNING, "firmware TRACKING", now, k)
         trip = sup.observe(state, now)
         # a fault in the plant's parameters (coarser encoders, other masses, more delay) acts
@@ -560,7 +561,10 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
         with PlantFMU(bench.fmu, plant_params, step=1.0 / s.rate) as plant, \
                 Rig(defn, db, plant, list(firmware_cmd)) as rig:
             plant.set_input("payload_attached", s.payload > 0)
-            inj = Injector(f, k0, s.rate, defn, db, sup, seed, clip)
+            # the supervisor watches the recorded run, not the switch-on (the settle): as
+            # the experiments' metrics do (host/experiments.py)
+            inj = Injector(f, k0, s.rate, defn, db, sup, seed, clip,
+                           k_watch=int(round(s.settle * s.rate)))
             rig.inject = inj
             kw = {"gains": gain_changes(bench, controller)} if _takes_gains(rig) else {}
             run = rig.run(controller, sp, events, **kw)

@@ -22,7 +22,7 @@ from run_rig import FreeRig  # noqa: E402
 
 LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
 COLLISION_BOUND = 0.030    # s from the wrench's first cycle to the trip
-SETPOINT_CYCLES = 5        # the firmware's setpoint watchdog at 1 kHz (fw_app SETPOINT_MS)
+SETPOINT_CYCLES = 5        # the firmware's setpoint watchdog at 1 kHz (codegen/watchdog.py)
 
 
 @pytest.fixture(scope="module")
@@ -174,7 +174,7 @@ def test_host_killed_mid_move_firmware_holds(fw_cmd, keyed, tmp_path):
           "after the kill")
     if dry:
         assert hold[0] - dry[0] <= SETPOINT_CYCLES + 1
-    assert hold[3] - killed < 1.5   # well before the host-lost bound (HOST_LOST_MS 1.5 s)
+    assert hold[3] - killed < 1.5   # well before the host-lost bound (host_lost: 1.5 s)
 
 
 def test_collision_in_the_rig(fw_cmd, keyed, tmp_path, default_arm):

@@ -75,10 +75,15 @@ class Watchdog:
         return {f"{name.upper()}_CYCLES": getattr(self, name) for name in BOUNDS}
 
 
+MAX_SECONDS = 3600.0        # a bound in cycles must stay a small int in the firmware
+
+
 def _value(where: str, key: str, value, integer: bool):
     bad = isinstance(value, bool) or not isinstance(value, int if integer else int | float)
-    if bad or not math.isfinite(value) or value <= 0 or (integer and value > 1_000_000):
-        kind = "an integer in 1..1000000" if integer else "a positive number of seconds"
+    if bad or not math.isfinite(value) or value <= 0 or value > (1_000_000 if integer
+                                                                 else MAX_SECONDS):
+        kind = "an integer in 1..1000000" if integer else \
+            f"a positive number of seconds, at most {MAX_SECONDS:g}"
         raise ModelError(f"{where}: {key} = {value!r} must be {kind}")
     return value
 

@@ -99,6 +99,8 @@ def test_a_configured_watchdog(arm, tmp_path):
     ("feedback = 0.2", r"feedback_lost \(50 cycles at 1000 Hz\) must be longer than feedback "
                        r"\(200 cycles\)"),
     ("gremlins = 1", r"unknown key 'gremlins'"),
+    ("host_lost = 1e308", r"host_lost = 1e\+308 must be a positive number of seconds, at "
+                          r"most 3600"),
 ])
 def test_a_bad_watchdog_is_one_line(arm, tmp_path, text, match):
     robot = _arm_with(tmp_path, arm, "[watchdog]\n" + text)

@@ -48,7 +48,6 @@ from .trajectory import (
 )
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qdd_des, status
-_HOLD_CHUNK = 64  # steps between the fixed-point checks of a hold (`_run_cartesian`)
 
 
 # the tuning a planner takes: every IK parameter but the period and the mode it sets itself
@@ -230,27 +229,26 @@ class CartesianIK:
                "qdd_des": np.empty((K, n)), "err": np.zeros((K, 6)), "sigma": np.full(K, np.nan),
                "status": np.zeros(K, dtype=np.uint32)}
         self.reset(q0)
+        bounds = np.searchsorted(seg, np.arange(len(traj.segments) + 1))  # seg: sorted
         for i, s in enumerate(traj.segments):
-            rows = np.flatnonzero(seg == i)
-            if rows.size == 0:
+            a, b = int(bounds[i]), int(bounds[i + 1])  # the segment's rows
+            if a == b:
                 continue
-            samples = traj.sample_segment(i, t[rows])
+            samples = traj.sample_segment(i, t[a:b])
             if isinstance(samples, CartesianSamples):
                 if i == 0 or traj.segments[i - 1].kind != "cartesian":
                     self._check_start(samples.T[0], i)
-                got = self._run_cartesian(samples)
-                for k, v in got.items():
-                    out[k][rows] = v
+                self._run_cartesian(samples, out, a)
             else:
                 if (isinstance(s, JointMove) and i > 0 and s.start.size == n
                         and traj.segments[i - 1].kind == "cartesian"):
                     s = s.with_start(self.ctx.q)  # from where the IK arrived (no jump)
-                    got = s.sample(np.clip(t[rows] - traj.starts[i], 0.0, s.duration))
-                    samples = JointSamples(t[rows], got.q, got.qd, got.qdd)
+                    got = s.sample(np.clip(t[a:b] - traj.starts[i], 0.0, s.duration))
+                    samples = JointSamples(t[a:b], got.q, got.qd, got.qdd)
                 self._joint_segment(samples, i, s)
-                out["q_des"][rows], out["qd_des"][rows] = samples.q, samples.qd
-                out["qdd_des"][rows] = samples.qdd
-                nxt = s.end if rows[-1] + 1 < K else samples.q[-1]
+                out["q_des"][a:b], out["qd_des"][a:b] = samples.q, samples.qd
+                out["qdd_des"][a:b] = samples.qdd
+                nxt = s.end if b < K else samples.q[-1]
                 self.ctx.reset(nxt)
         end = traj.segments[-1].end
         plan = Plan(t, out["q_des"], out["qd_des"], out["qdd_des"], out["status"], out["err"],
@@ -259,32 +257,19 @@ class CartesianIK:
         plan.messages = describe(self, plan, q0)
         return plan
 
-    def _run_cartesian(self, s: CartesianSamples) -> dict:
-        """ctx.run over the samples. Over their tail of identical references (a hold), the
-        stepping stops at the first step that leaves the IK's state (`IKContext.state`) as it
-        was: each later step would repeat that one exactly, so its results are copied."""
-        ctx, K = self.ctx, len(s.T)
+    def _run_cartesian(self, s: CartesianSamples, out: dict, start: int) -> None:
+        """ctx.run over the samples, into `out`'s rows from `start` on. Over their tail of
+        identical references (a hold) ctx.hold, which stops at the first step that leaves the
+        IK's state (`IKContext.state`) as it was and copies its results: each later step
+        would repeat that one exactly."""
+        K = len(s.T)
         same = ((s.T == s.T[-1]).all(axis=(1, 2)) & (s.V == s.V[-1]).all(axis=1)
                 & (s.A == s.A[-1]).all(axis=1))
         changed = np.flatnonzero(~same)
         tail = int(changed[-1]) + 1 if changed.size else 0
-        out = ctx.outputs(K)
-        ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, 0)
-        k = tail
-        while k < K:
-            chunk = min(_HOLD_CHUNK, K - k)
-            if chunk > 1:
-                ctx.run(s.T[k:k + chunk - 1], s.V[k:k + chunk - 1], s.A[k:k + chunk - 1], out, k)
-                k += chunk - 1
-            before, steps = ctx.state(), ctx.ctx.steps
-            ctx.run(s.T[k:k + 1], s.V[k:k + 1], s.A[k:k + 1], out, k)
-            k += 1
-            if steps > 0 and ctx.state() == before and k < K:  # a fixed point
-                for v in out.values():
-                    v[k:] = v[k - 1]
-                ctx.ctx.steps += K - k
-                break
-        return out
+        if tail:
+            self.ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, start)
+        self.ctx.hold(s.T[-1], s.V[-1], s.A[-1], K - tail, out, start + tail)
 
     def _check_start(self, T: np.ndarray, i: int) -> None:
         here = np.asarray(self.robot.fk(self.ctx.q), dtype=float)

@@ -53,6 +53,8 @@ class IKLibrary:
         self.dll.tvude_ik_step.restype = ctypes.c_uint32
         self.dll.tvude_ik_run.argtypes = [_P, ctypes.c_int32] + [_P] * 9
         self.dll.tvude_ik_run.restype = ctypes.c_uint32
+        self.dll.tvude_ik_hold.argtypes = [_P, ctypes.c_int32] + [_P] * 9
+        self.dll.tvude_ik_hold.restype = ctypes.c_uint32
 
     @staticmethod
     def build(robot: Robot, build_dir: str | Path | None = None) -> IKLibrary:
@@ -120,15 +122,37 @@ class IKContext:
         """Steps over arrays of references (N x 4 x 4, N x 6, N x 6), all in C; the results
         into `out`'s rows start .. start+N-1 (arrays of `outputs(rows)`, or new ones)."""
         k = pose.shape[0]
-        pose, twist, accel = (np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel))
+        refs = [np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel)]
         out = self.outputs(k) if out is None else out
+        self.lib.dll.tvude_ik_run(self._p, k, *self._rows(refs, out, start, k))
+        return out
+
+    def hold(self, pose: np.ndarray, twist: np.ndarray, accel: np.ndarray, steps: int,
+             out: dict | None = None, start: int = 0) -> dict:
+        """`steps` steps towards one reference (4 x 4, 6, 6) held still, in C, stopping at
+        the IK's fixed point (`state` unchanged by a step: every later step repeats it, its
+        results are copied): the same bits as `run` over `steps` copies of it."""
+        refs = [np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel)]
+        if [a.shape for a in refs] != [(4, 4), (6,), (6,)]:
+            raise ValueError("IK hold: one pose (4x4), twist (6) and accel (6)")
+        out = self.outputs(steps) if out is None else out
+        self.lib.dll.tvude_ik_hold(self._p, steps, *self._rows(refs, out, start, steps))
+        return out
+
+    @staticmethod
+    def _rows(refs: list, out: dict, start: int, k: int) -> list:
+        """The C arguments: the references, then the output rows start .. start+k-1."""
         if start < 0 or start + k > len(out["status"]):
             raise ValueError(f"IK run: rows {start}..{start + k} outside the output arrays")
-        self.lib.dll.tvude_ik_run(self._p, k, _ptr(pose), _ptr(twist), _ptr(accel),
-                                  *[ctypes.c_void_p(out[f].ctypes.data + start * out[f][0].nbytes)
-                                    for f in ("q_des", "qd_des", "qdd_des", "err", "sigma",
-                                              "status")])
-        return out
+        rows = []
+        for f in ("q_des", "qd_des", "qdd_des", "err", "sigma", "status"):
+            a = out[f]
+            if not (a.flags.c_contiguous and a.dtype == (np.uint32 if f == "status"
+                                                          else np.float64)):
+                raise ValueError(f"IK run: output {f} must be a C-contiguous "
+                                 f"{'uint32' if f == 'status' else 'float64'} array")
+            rows.append(_P(a.ctypes.data + start * a.strides[0]))
+        return [_ptr(r) for r in refs] + rows
 
     def outputs(self, k: int) -> dict:
         """Output arrays of `run` for k steps."""

@@ -207,6 +207,15 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     return status;
 }
 
+static void store(const tvude_ik_ctx *c, int32_t k, tvude_real *q_des, tvude_real *qd_des,
+                  tvude_real *qdd_des, tvude_real *err, tvude_real *sigma) {
+    memcpy(q_des + TVUDE_IK_N * k, c->q_des, sizeof c->q_des);
+    memcpy(qd_des + TVUDE_IK_N * k, c->qd_des, sizeof c->qd_des);
+    memcpy(qdd_des + TVUDE_IK_N * k, c->qdd_des, sizeof c->qdd_des);
+    memcpy(err + 6 * k, c->err, sizeof c->err);
+    sigma[k] = c->sigma;
+}
+
 uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
@@ -215,13 +224,40 @@ uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
     int32_t k;
     for (k = 0; k < steps; k++) {
         uint32_t s = tvude_ik_step(c, pose + 16 * k, twist + 6 * k, accel + 6 * k);
-        memcpy(q_des + TVUDE_IK_N * k, c->q_des, sizeof c->q_des);
-        memcpy(qd_des + TVUDE_IK_N * k, c->qd_des, sizeof c->qd_des);
-        memcpy(qdd_des + TVUDE_IK_N * k, c->qdd_des, sizeof c->qdd_des);
-        memcpy(err + 6 * k, c->err, sizeof c->err);
-        sigma[k] = c->sigma;
+        store(c, k, q_des, qd_des, qdd_des, err, sigma);
         status[k] = s;
         all |= s;
+    }
+    return all;
+}
+
+uint32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
+                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
+                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
+                       tvude_real *sigma, uint32_t *status) {
+    uint32_t all = 0;
+    int32_t k, j;
+    for (k = 0; k < steps; k++) {
+        tvude_real q[TVUDE_IK_N], qd[TVUDE_IK_N];
+        signed char act[TVUDE_IK_N];
+        const int started = c->steps > 0; /* the first step differs (mode 1's rate) */
+        uint32_t s;
+        memcpy(q, c->q, sizeof q);
+        memcpy(qd, c->qd_des, sizeof qd);
+        memcpy(act, c->act, sizeof act);
+        s = tvude_ik_step(c, pose, twist, accel);
+        store(c, k, q_des, qd_des, qdd_des, err, sigma);
+        status[k] = s;
+        all |= s;
+        if (started && !memcmp(q, c->q, sizeof q) && !memcmp(qd, c->qd_des, sizeof qd) &&
+            !memcmp(act, c->act, sizeof act)) { /* a fixed point */
+            for (j = k + 1; j < steps; j++) {
+                store(c, j, q_des, qd_des, qdd_des, err, sigma);
+                status[j] = s;
+            }
+            c->steps += (uint32_t)(steps - 1 - k);
+            break;
+        }
     }
     return all;
 }

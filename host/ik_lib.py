@@ -21,6 +21,9 @@ from tvude.codegen.toolchain import HOST_FLAGS, build_shared, content_key, load
 _P = ctypes.c_void_p
 _D = ctypes.c_double
 _LIBS: dict[str, IKLibrary] = {}
+# loops unrolled: the step's fixed-size loops (the Gram matrix, the checks, the box QP's
+# triangular solves) take ~13 % fewer instructions; no reassociation, the same bits
+IK_FLAGS = (*HOST_FLAGS, "-funroll-loops")
 
 
 def _ptr(a: np.ndarray) -> ctypes.c_void_p:
@@ -65,10 +68,10 @@ class IKLibrary:
         if model in _LIBS:  # this process built it already: skip generating it again
             return _LIBS[model]
         files = render(robot)
-        key = content_key(files, HOST_FLAGS)
+        key = content_key(files, IK_FLAGS)
         if key in _LIBS:
             return _LIBS[key]
-        lib = build_shared(files, SOURCES, "ik", "the generated IK step",
+        lib = build_shared(files, SOURCES, "ik", "the generated IK step", IK_FLAGS,
                            folder=None if build_dir is None else Path(build_dir))
         _LIBS[key] = _LIBS[model] = IKLibrary(lib, robot.n, NPAR)
         return _LIBS[key]

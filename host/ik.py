@@ -39,6 +39,7 @@ from tvude.codegen.model import Robot
 from .ik_lib import IKLibrary
 from .trajectory import (
     CartesianSamples,
+    Hold,
     JointMove,
     JointSamples,
     Trajectory,
@@ -48,6 +49,22 @@ from .trajectory import (
 )
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qdd_des, status
+_ZERO6 = np.zeros(6)  # a held reference's twist and twist rate
+
+
+def _constant_tail(s: CartesianSamples) -> int:
+    """The first row of the samples' tail of references equal to their last one. Searched
+    from the end in blocks doubling in size: a line's tail is a row or two, a hold's all."""
+    K = len(s.T)
+    refs = (s.T.reshape(K, 16), s.V, s.A)
+    end, size = K - 1, 1
+    while end > 0:
+        lo = max(0, end - size)
+        same = np.logical_and.reduce([(x[lo:end] == x[-1]).all(axis=1) for x in refs])
+        if not same.all():
+            return lo + int(np.flatnonzero(~same)[-1]) + 1
+        end, size = lo, 2 * size
+    return 0
 
 
 # the tuning a planner takes: every IK parameter but the period and the mode it sets itself
@@ -234,9 +251,15 @@ class CartesianIK:
             a, b = int(bounds[i]), int(bounds[i + 1])  # the segment's rows
             if a == b:
                 continue
+            first = i == 0 or traj.segments[i - 1].kind != "cartesian"
+            if isinstance(s, Hold) and s.kind == "cartesian":  # one reference, held
+                if first:
+                    self._check_start(s.pose, i)
+                self.ctx.hold(s.pose, _ZERO6, _ZERO6, b - a, out, a)
+                continue
             samples = traj.sample_segment(i, t[a:b])
             if isinstance(samples, CartesianSamples):
-                if i == 0 or traj.segments[i - 1].kind != "cartesian":
+                if first:
                     self._check_start(samples.T[0], i)
                 self._run_cartesian(samples, out, a)
             else:
@@ -263,10 +286,7 @@ class CartesianIK:
         IK's state (`IKContext.state`) as it was and copies its results: each later step
         would repeat that one exactly."""
         K = len(s.T)
-        same = ((s.T == s.T[-1]).all(axis=(1, 2)) & (s.V == s.V[-1]).all(axis=1)
-                & (s.A == s.A[-1]).all(axis=1))
-        changed = np.flatnonzero(~same)
-        tail = int(changed[-1]) + 1 if changed.size else 0
+        tail = _constant_tail(s)
         if tail:
             self.ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, start)
         self.ctx.hold(s.T[-1], s.V[-1], s.A[-1], K - tail, out, start + tail)

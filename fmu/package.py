@@ -32,6 +32,8 @@ from tvude.codegen.toolchain import HOST_FLAGS, compile_files, find_compiler
 
 from .plant import MAX_DELAY, PLANT_PARAMS, build_plant, plant_values
 
+# the binary: loops unrolled (the solves, RK4, the sensors: fewer instructions, the same bits)
+PLANT_FLAGS = (*HOST_FLAGS, "-funroll-loops")
 TEMPLATES = Path(__file__).parent / "templates"
 MODEL_IDENTIFIER = "tvude_plant"
 UNITS = ("1", "m", "rad", "rad/s", "rad/s2", "s", "kg", "kg.m2", "N", "N.m", "N.m.s/rad", "J")
@@ -244,7 +246,7 @@ def build_fmu(robot: Robot, out: str | Path, values: dict | None = None) -> Path
     texts["model_vars.h"] = render_vars(vars_, guid)
     with tempfile.TemporaryDirectory() as tmp:
         binary = Path(tmp) / f"{MODEL_IDENTIFIER}.so"
-        compile_files(texts, [s for s in SOURCES if s.endswith(".c")], binary, HOST_FLAGS,
+        compile_files(texts, [s for s in SOURCES if s.endswith(".c")], binary, PLANT_FLAGS,
                       "the plant", include=[fmi_headers()])
         entries = {"modelDescription.xml": render_model_description(
             robot, vars_, guid, list(SOURCES), digest).encode(),

@@ -20,10 +20,12 @@ Generated functions (all inputs and outputs flat vectors):
       (`templates/plant_model.c`) solves the masked system for each torque and set of stuck
       joints by an LDLᵀ factorisation of the free joints' block (positive definite, no
       pivoting), so one evaluation serves every solve at that state (docs/plant.md).
-  outputs(q, qd, qdd, tau, att, B, Bp, arm) -> (T, U, pose, d)
-      kinetic and potential energy of the true arm, the tip pose (position, rotation row by
-      row), and the true lumped disturbance of eq. (5) with respect to the *nominal* model,
+  disturbance(q, qd, qdd, tau) -> d
+      the true lumped disturbance of eq. (5) with respect to the *nominal* model,
       d = M̂ q̈ + Ĉ q̇ + ĝ − τ: exactly what the UDE estimates (eq. 8, Ṗ + H = τ + d).
+  readouts(q, qd, att, B, Bp, arm) -> (T, U, pose)
+      kinetic and potential energy of the true arm, the tip pose (position, rotation row by
+      row): evaluated by the FMU only when one of them is read (a run logs d, not these).
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ class PlantFunctions:
     bodies: ca.Function
     terms: ca.Function
     terms_free: ca.Function
-    outputs: ca.Function
+    disturbance: ca.Function
+    readouts: ca.Function
 
 
 def build_plant(robot: Robot) -> PlantFunctions:
@@ -127,11 +130,11 @@ def build_plant(robot: Robot) -> PlantFunctions:
     pose = fk(chain, q)
     pose_flat = ca.vertcat(pose[:3, 3], ca.reshape(pose[:3, :3].T, 9, 1))  # R row by row
     d = rnea(chain, q, qd, qdd_in) - tau  # nominal model: eq. (5) as the UDE sees it
-    out_fn = ca.Function("outputs", [q, qd, qdd_in, tau, att, Bs, Bps, arms],
-                         [T, U, pose_flat, d],
-                         ["q", "qd", "qdd", "tau", "att", "B", "Bp", "arm"],
-                         ["T", "U", "pose", "d"], opts)
-    return PlantFunctions(bodies_fn, terms_fn, free_fn, out_fn)
+    d_fn = ca.Function("disturbance", [q, qd, qdd_in, tau], [d], ["q", "qd", "qdd", "tau"],
+                       ["d"], opts)
+    read_fn = ca.Function("readouts", [q, qd, att, Bs, Bps, arms], [T, U, pose_flat],
+                          ["q", "qd", "att", "B", "Bp", "arm"], ["T", "U", "pose"], opts)
+    return PlantFunctions(bodies_fn, terms_fn, free_fn, d_fn, read_fn)
 
 
 # -- the plant's parameters ------------------------------------------------------------------

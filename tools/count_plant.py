@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 DRIVER = Path(__file__).parent / "bench" / "plant_replay.c"
-PARTS = ("fmi2DoStep", "plant_gen_terms", "plant_gen_terms_free", "solve", "plant_gen_outputs",
+PARTS = ("fmi2DoStep", "plant_gen_terms", "plant_gen_terms_free", "solve", "plant_gen_disturbance",
          "sense")
 
 

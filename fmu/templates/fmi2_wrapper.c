@@ -197,6 +197,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     const double *r = model_reals(inst->model);
     size_t k;
     if (check_vrs(inst, vr, n, MODEL_NR, "fmi2GetReal") != fmi2OK) return fmi2Error;
+    model_prepare_reals(inst->model, vr, n);
     for (k = 0; k < n; ++k) value[k] = r[vr[k]];
     return fmi2OK;
 }

@@ -28,6 +28,9 @@ void model_set_defaults(ModelData *m);
 double *model_reals(ModelData *m);
 int32_t *model_integers(ModelData *m);
 int32_t *model_booleans(ModelData *m);
+/* before the wrapper reads these real variables: the model brings any it computes only on
+ * demand up to date */
+void model_prepare_reals(ModelData *m, const uint32_t *vr, size_t n);
 
 /* 0 on success, -1 on error (logged) */
 int model_initialize(ModelData *m, double start_time, const ModelLog *log);

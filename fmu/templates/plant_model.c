@@ -49,6 +49,7 @@ struct ModelData {
     double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
     Terms here; /* the terms at (q, qd), while `here_valid` */
     int here_valid;
+    int readouts_valid; /* the energies and the tip pose are those of (q, qd, att) */
     int32_t real_inputs[MODEL_NR], n_real_inputs;
     uint64_t rng;
     double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
@@ -355,12 +356,37 @@ static void sense(ModelData *m, double dt, int first) {
     }
 }
 
+/* the energies and the tip pose: only when read (model_prepare_reals); q, qd and att change
+ * only in a step, which marks them out of date */
+static void readouts(ModelData *m) {
+    double T, U, pose[12];
+    int k;
+    plant_gen_readouts(m->q, m->qd, &m->att, m->B, m->Bp, m->arm, &T, &U, pose);
+    for (k = 0; k < 12; ++k) m->r[R_TIP + k] = pose[k];
+    m->r[R_KINETIC_ENERGY] = T;
+    m->r[R_POTENTIAL_ENERGY] = U;
+    m->readouts_valid = 1;
+}
+
+void model_prepare_reals(ModelData *m, const uint32_t *vr, size_t n) {
+    size_t k;
+    if (m->readouts_valid) return;
+    for (k = 0; k < n; ++k) {
+        const uint32_t v = vr[k];
+        if ((v >= (uint32_t)R_TIP && v < (uint32_t)R_TIP + 12u) ||
+            v == (uint32_t)R_KINETIC_ENERGY || v == (uint32_t)R_POTENTIAL_ENERGY) {
+            readouts(m);
+            return;
+        }
+    }
+}
+
 static void outputs(ModelData *m) {
-    double T, U, pose[12], d[N];
+    double d[N];
     int k;
     solve(m, terms_here(m), m->qdd, NULL);
-    plant_gen_outputs(m->q, m->qd, m->qdd, m->tau, &m->att, m->B, m->Bp, m->arm, &T, &U, pose,
-                      d);
+    plant_gen_disturbance(m->q, m->qd, m->qdd, m->tau, d);
+    m->readouts_valid = 0;
     for (k = 0; k < N; ++k) {
         m->r[R_Q + k] = m->q[k];
         m->r[R_QD + k] = m->qd[k];
@@ -368,9 +394,6 @@ static void outputs(ModelData *m) {
         m->r[R_D + k] = d[k];
         m->b[B_STUCK + k] = m->lock[k] != 0;
     }
-    for (k = 0; k < 12; ++k) m->r[R_TIP + k] = pose[k];
-    m->r[R_KINETIC_ENERGY] = T;
-    m->r[R_POTENTIAL_ENERGY] = U;
 }
 
 static void read_inputs(ModelData *m) {

@@ -33,10 +33,22 @@ _UNPACKED: dict[str, tuple[object, str]] = {}
 # name), with their callbacks: loading fmpy's wrappers of the library costs more than a run
 _IDLE: dict[tuple[str, str], list[tuple[FMU2Slave, object, list]]] = {}
 _SHARED = threading.Lock()
+# the file's identity and stamp (device, inode, size, mtime in ns) -> its sha256: hashing the
+# whole FMU at every instantiation costs more than unpacking it once; a rewrite changes the stamp
+_DIGESTS: dict[tuple[int, int, int, int], str] = {}
+
+
+def _digest(path: Path) -> str:
+    st = path.stat()
+    stamp = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    digest = _DIGESTS.get(stamp)
+    if digest is None:
+        digest = _DIGESTS[stamp] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return digest
 
 
 def _unpacked(path: Path) -> tuple[str, object, str]:
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    digest = _digest(path)
     with _SHARED:
         hit = _UNPACKED.get(digest)
         if hit is None or not Path(hit[1]).is_dir():

@@ -11,18 +11,23 @@
 #define ZERO ((tvude_real)0)
 #define ONE ((tvude_real)1)
 
+/* branch-free (the inputs are checked every step): x - x is 0 for every finite x and NaN for
+ * an infinite or NaN one, so a sum of them is 0 exactly when all are finite */
 static int finite_all(const tvude_real *v, int m) {
+    tvude_real s0 = ZERO, s1 = ZERO;
     int i;
-    for (i = 0; i < m; i++)
-        if (!(v[i] - v[i] == 0)) return 0;
-    return 1;
+    for (i = 0; i + 1 < m; i += 2) {
+        s0 += v[i] - v[i];
+        s1 += v[i + 1] - v[i + 1];
+    }
+    if (i < m) s0 += v[i] - v[i];
+    return s0 + s1 == ZERO;
 }
 
 static int not_nan(const tvude_real *v, int m) {
-    int i;
-    for (i = 0; i < m; i++)
-        if (v[i] != v[i]) return 0;
-    return 1;
+    int i, nan = 0;
+    for (i = 0; i < m; i++) nan |= v[i] != v[i];
+    return !nan;
 }
 
 /* sqrt of the smallest Cholesky pivot of the Gram matrix of J (6 x N, column-major): an

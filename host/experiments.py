@@ -201,9 +201,10 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str,
     if scenario == "transient":
         segments = [Hold(total, q=q0)]
     else:
-        p1 = np.asarray(robot.fk(q0), dtype=float)[:3, 3] + np.asarray(s.displacement)
+        T0 = np.asarray(robot.fk(q0), dtype=float)  # the tool's pose at q0 (eq. 1), once
+        p1 = T0[:3, 3] + np.asarray(s.displacement)
         segments = [Hold(s.settle, q=q0)] if s.settle > 0 else []
-        segments += [CartesianLine.from_robot(robot, q0, p1, duration=s.move_time),
+        segments += [CartesianLine(T0, p1, duration=s.move_time),
                      Hold(max(total - s.settle - s.move_time, 1.0 / s.rate))]
     plan = ik.run(Trajectory(segments), q0)
     K = int(round(total * s.rate))

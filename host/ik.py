@@ -354,7 +354,7 @@ class ClampingIK(CartesianIK):
 # -- messages ------------------------------------------------------------------------------------
 def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) row ranges where mask is true."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
@@ -370,6 +370,12 @@ def describe(ik: CartesianIK, plan: Plan, q0: np.ndarray) -> list[str]:
     """Plain-language report of what the status bits say, one line each."""
     msgs: list[str] = []
     names, t, st = ik.robot.joint_names, plan.t, plan.status
+    seen = int(np.bitwise_or.reduce(st)) if st.size else 0  # the bits set at some step
+
+    def runs(bit: str) -> list[tuple[int, int]]:
+        """The row ranges where `bit` is set (not looked for when it never is)."""
+        return _intervals((st & BIT[bit]).astype(bool)) if seen & BIT[bit] else []
+
     margin = ik.options.limit_margin
     outside = (q0 < ik.q_min) | (q0 > ik.q_max)
     if outside.any():
@@ -379,26 +385,28 @@ def describe(ik: CartesianIK, plan: Plan, q0: np.ndarray) -> list[str]:
         msgs.append(f"start outside the position limits: joint {names[j]} at {q0[j]:.4g} rad, "
                     f"limits [{ik.q_min[j]:.4g}, {ik.q_max[j]:.4g}]; driven back at most at its "
                     f"velocity limit, {when}")
-    for a, b in _intervals((st & BIT["POS_LIMIT"]).astype(bool)):
+    for a, b in runs("POS_LIMIT"):
         q = plan.q_des[a:b]
         near = np.minimum(q - ik.q_min, ik.q_max - q).min(0)
         joints = [names[j] for j in np.flatnonzero(near < 0.2 + margin)] or ["?"]
         msgs.append(f"{_span(t, a, b)}: {_joints(joints)} slowed by the position limit")
-    for a, b in _intervals((st & BIT["VEL_LIMIT"]).astype(bool)):
+    for a, b in runs("VEL_LIMIT"):
         qd = plan.qd_des[a:b]
         at = ((qd >= ik.qd_max * (1 - 1e-9)) | (qd <= ik.qd_min * (1 - 1e-9))).any(0)
         joints = [names[j] for j in np.flatnonzero(at)] or ["?"]
         msgs.append(f"{_span(t, a, b)}: {_joints(joints)} at the velocity limit")
-    for a, b in _intervals((st & BIT["SINGULAR"]).astype(bool)):
+    for a, b in runs("SINGULAR"):
         msgs.append(f"{_span(t, a, b)}: near a singularity (smallest singular value down to "
                     f"{np.nanmin(plan.sigma[a:b]):.2g}); damped")
-    for a, b in _intervals((st & BIT["TRACKING"]).astype(bool)):
+    for a, b in runs("TRACKING"):
         e = plan.err[a:b]
         msgs.append(f"{_span(t, a, b)}: path not followed, pose error up to "
                     f"{np.linalg.norm(e[:, 3:], axis=1).max() * 1e3:.3g} mm / "
                     f"{np.linalg.norm(e[:, :3], axis=1).max() * 1e3:.3g} mrad")
     for bit, text in (("MAXITER", "the QP hit its iteration cap (best feasible point used)"),
                       ("BAD_OUTPUT", "the IK step failed numerically (the arm was held still)")):
+        if not seen & BIT[bit]:
+            continue
         rows = np.flatnonzero(st & BIT[bit])
         if rows.size:
             msgs.append(f"{text} at {rows.size} steps, first at t = {t[rows[0]]:.3f} s")

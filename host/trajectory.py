@@ -57,11 +57,10 @@ def _rotations_along(R0: np.ndarray, phi: np.ndarray, s: np.ndarray) -> np.ndarr
             + (1 - np.cos(a))[:, None, None] * (RK @ K))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b of (N, 3) arrays: np.cross's formula without its per-call overhead."""
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise a × b of (3, N) arrays (`_cross`'s formula, component-major)."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -294,13 +293,17 @@ class CartesianLine:
         T = np.zeros((t.size, 4, 4))
         T[:, 3, 3] = 1.0
         T[:, :3, :3] = _rotations_along(R0, self.phi, s)
-        p = p0 + s[:, None] * self.delta
-        T[:, :3, 3] = p
-        w, alpha = sd[:, None] * axis, sdd[:, None] * axis
-        pd, pdd = sd[:, None] * self.delta, sdd[:, None] * self.delta
-        v = pd - _cross(w, p)
-        a = pdd - _cross(alpha, p) - _cross(w, pd)
-        return CartesianSamples(t, T, np.hstack([w, v]), np.hstack([alpha, a]))
+        # component-major (3, N): each product and sum runs along the samples, not over rows
+        # of three (the same operations on the same numbers: the same bits)
+        d = self.delta[:, None]
+        p = p0[:, None] + s * d
+        T[:, :3, 3] = p.T
+        w, alpha = sd * axis[:, None], sdd * axis[:, None]
+        pd, pdd = sd * d, sdd * d
+        V, A = np.empty((t.size, 6)), np.empty((t.size, 6))
+        V[:, :3], V[:, 3:] = w.T, (pd - _cross3(w, p)).T
+        A[:, :3], A[:, 3:] = alpha.T, (pdd - _cross3(alpha, p) - _cross3(w, pd)).T
+        return CartesianSamples(t, T, V, A)
 
 
 class JointMove:

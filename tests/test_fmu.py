@@ -123,6 +123,31 @@ def test_instances_do_not_share_state(plant_fmu):
         b.close()
 
 
+def test_readouts_read_now_and_then_equal_those_read_every_step(plant_fmu):
+    """The energies and the tip pose are evaluated only when read: read every 7th step, and
+    after the payload is released, they are bit for bit those of an instance that reads them
+    at every step (a stale or skipped evaluation would differ)."""
+    fams = ("kinetic_energy", "potential_energy", "tip_x", "tip_z", "tip_R12", "tip_R33")
+    params = dict(q0=POSE, qd0=[0.5, -0.4, 0.8, 1.0, -0.6, 0.3])
+    with PlantFMU(plant_fmu, params, instance="every") as a, \
+            PlantFMU(plant_fmu, params, instance="sparse") as b:
+        def read(p):
+            return np.concatenate([p.get(f) for f in fams])
+
+        assert np.array_equal(read(a), read(b))
+        for k in range(300):
+            tau = 20 * np.sin(0.02 * k + np.arange(6))
+            for p in (a, b):
+                p.set_torque(tau)
+                if k == 100:
+                    p.set_input("payload_attached", False)
+                p.step()
+            every = read(a)
+            if k % 7 == 0 or k == 100:
+                assert np.array_equal(read(b), every), k
+    assert every[0] > 0  # a moving arm: kinetic energy
+
+
 def test_energy_is_conserved_without_friction(plant_fmu):
     with PlantFMU(plant_fmu, dict(QUIET, q0=POSE, qd0=[0.5, -0.4, 0.8, 1.0, -0.6, 0.3],
                                   payload_mass=0.0)) as p:

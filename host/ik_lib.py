@@ -57,7 +57,7 @@ class IKLibrary:
         self.dll.tvude_ik_run.argtypes = [_P, ctypes.c_int32] + [_P] * 9
         self.dll.tvude_ik_run.restype = ctypes.c_uint32
         self.dll.tvude_ik_hold.argtypes = [_P, ctypes.c_int32] + [_P] * 9
-        self.dll.tvude_ik_hold.restype = ctypes.c_uint32
+        self.dll.tvude_ik_hold.restype = ctypes.c_int32
 
     @staticmethod
     def build(robot: Robot, build_dir: str | Path | None = None) -> IKLibrary:
@@ -95,6 +95,7 @@ class IKContext:
         self.pose, self.twist, self.accel = np.zeros((4, 4)), np.zeros(6), np.zeros(6)
         self._args = (self._p, _ptr(self.pose), _ptr(self.twist), _ptr(self.accel))
         self._step = lib.dll.tvude_ik_step
+        self.held_steps = 0  # steps the last `hold` computed (the rest: copies)
 
     @property
     def status(self) -> int:
@@ -134,12 +135,14 @@ class IKContext:
              out: dict | None = None, start: int = 0) -> dict:
         """`steps` steps towards one reference (4 x 4, 6, 6) held still, in C, stopping at
         the IK's fixed point (`state` unchanged by a step: every later step repeats it, its
-        results are copied): the same bits as `run` over `steps` copies of it."""
+        results are copied): the same bits as `run` over `steps` copies of it. How many it
+        computed is left in `held_steps`."""
         refs = [np.ascontiguousarray(a, dtype=float) for a in (pose, twist, accel)]
         if [a.shape for a in refs] != [(4, 4), (6,), (6,)]:
             raise ValueError("IK hold: one pose (4x4), twist (6) and accel (6)")
         out = self.outputs(steps) if out is None else out
-        self.lib.dll.tvude_ik_hold(self._p, steps, *self._rows(refs, out, start, steps))
+        self.held_steps = int(self.lib.dll.tvude_ik_hold(self._p, steps,
+                                                         *self._rows(refs, out, start, steps)))
         return out
 
     @staticmethod

@@ -322,6 +322,32 @@ def test_a_hold_stops_stepping_at_the_fixed_point_with_the_same_bits(default_arm
         assert np.array_equal(ref, getattr(plan, name)), name
 
 
+@pytest.mark.parametrize("cls", [CartesianIK, ClampingIK])
+def test_the_c_hold_computes_fewer_steps_with_the_bits_of_every_step(default_arm, cls):
+    """tvude_ik_hold after a line: it computes fewer steps than it fills (the fixed point is
+    reached), and every row, the context's state and its step count equal those of stepping
+    every row (tvude_ik_run over as many copies of the reference)."""
+    planner = cls(default_arm, RATE)
+    line = CartesianLine.from_robot(default_arm, Q0, np.asarray(default_arm.fk(Q0))[:3, 3]
+                                    + [0.05, 0.05, -0.05], duration=0.5)
+    s = line.sample(np.arange(501) / RATE)
+    k = 1500
+    pose = np.broadcast_to(line.end, (k, 4, 4))
+    z = np.zeros((k, 6))
+    results = []
+    for held in (True, False):
+        ctx = planner.ctx
+        planner.reset(Q0)
+        ctx.run(s.T, s.V, s.A)
+        out = ctx.hold(line.end, z[0], z[0], k) if held else ctx.run(pose, z, z)
+        results.append((out, ctx.state(), int(ctx.ctx.steps), ctx.held_steps))
+    (held, state_h, steps_h, computed), (every, state_e, steps_e, _) = results
+    assert 0 < computed < k // 2
+    for name in ("q_des", "qd_des", "qdd_des", "err", "sigma", "status"):
+        assert np.array_equal(held[name], every[name]), name
+    assert state_h == state_e and steps_h == steps_e == 501 + k
+
+
 # -- edges: limits, singularities, the unreachable, outside the limits ---------------------------
 def _edge_cases(default_arm, panda):
     T0 = np.asarray(default_arm.fk(Q0))

@@ -236,11 +236,10 @@ uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
     return all;
 }
 
-uint32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
-                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
-                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
-                       tvude_real *sigma, uint32_t *status) {
-    uint32_t all = 0;
+int32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
+                      const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
+                      tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
+                      tvude_real *sigma, uint32_t *status) {
     int32_t k, j;
     for (k = 0; k < steps; k++) {
         tvude_real q[TVUDE_IK_N], qd[TVUDE_IK_N];
@@ -253,7 +252,6 @@ uint32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
         s = tvude_ik_step(c, pose, twist, accel);
         store(c, k, q_des, qd_des, qdd_des, err, sigma);
         status[k] = s;
-        all |= s;
         if (started && !memcmp(q, c->q, sizeof q) && !memcmp(qd, c->qd_des, sizeof qd) &&
             !memcmp(act, c->act, sizeof act)) { /* a fixed point */
             for (j = k + 1; j < steps; j++) {
@@ -261,10 +259,10 @@ uint32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                 status[j] = s;
             }
             c->steps += (uint32_t)(steps - 1 - k);
-            break;
+            return k + 1;
         }
     }
-    return all;
+    return k;
 }
 
 uint32_t tvude_ik_ctx_size(void) { return (uint32_t)sizeof(tvude_ik_ctx); }

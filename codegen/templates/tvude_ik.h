@@ -44,8 +44,8 @@ uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
  * leaves the state the next step depends on (q, qd_des, the active set) as it was: every
  * later step would repeat it exactly, so its outputs are copied into the remaining rows and
  * the steps counted. The same bits as tvude_ik_run over `steps` copies of the reference;
- * returns the OR of the statuses. */
-uint32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
+ * returns how many steps it computed. */
+int32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                        const tvude_real *twist, const tvude_real *accel,
                        tvude_real *q_des, tvude_real *qd_des, tvude_real *qdd_des,
                        tvude_real *err, tvude_real *sigma, uint32_t *status);

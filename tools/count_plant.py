@@ -5,7 +5,8 @@ counted by callgrind (exact and repeatable on a loaded machine, unlike times).
 The free scenario's run (default arm, TvUDE, 5 s at 1 kHz) is simulated once; its torques are
 then replayed through the FMU's binary by a small C driver (tools/bench/plant_replay.c) under
 valgrind's callgrind, and the instructions inside fmi2DoStep are divided by the steps, with
-the generated terms, the solves, the outputs and the sensors apart.
+the generated terms, the solves, d (the energies and tip pose are evaluated only when read)
+and the sensors apart.
 
     python tools/count_plant.py [--json FILE]
 """

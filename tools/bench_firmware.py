@@ -82,7 +82,7 @@ def drain():
     app.fifo[1] = 0
     app._drain_link()
 def supervise():
-    app._ages()
+    app.fb_age = app.feedback.update(app.routed[0])   # the ages (in cycle_once)
     app._supervise()
 def telemetry():
     c = app.control

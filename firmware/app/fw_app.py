@@ -32,18 +32,18 @@ import micropython
 import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
 from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control
-from fw_drives import Drives
+from fw_drives import R_SEEN, Drives
 from fw_feedback import Feedback
 from fw_link import (
     BAD,
     COMMAND,
     HEARTBEAT,
     NONE,
+    NONFINITE,
     PARAM_LIST,
     PARAM_READ,
     PARAM_SET,
     SEQ_MASK,
-    SETPOINT,
     Link,
     tvmav,
 )
@@ -102,7 +102,6 @@ FEEDBACK_LOST_MS = const(50)
 HOST_LOST_MS = const(1500)   # no host HEARTBEAT this long while ARMED/TRACKING: HOLD
 AGE_CAP = const(1 << 20)
 FIFO = const(32)             # setpoints buffered (one consumed a cycle)
-FIFO_FULL = tvmav.FIFO_FULL
 FIFO_EMPTY = tvmav.FIFO_EMPTY
 FIFO_OUTSIDE = tvmav.FIFO_OUTSIDE
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
@@ -120,6 +119,13 @@ T_BOUND = b"PARAM_SET refused: above the stability bound"
 T_LIVE = b"PARAM_SET refused: not live, IDLE only"
 T_CORE = b"PARAM_SET refused by the core's check"
 T_COMPLIANT = b"PARAM_SET refused: compliant reaction on"
+
+
+heap_lock = micropython.heap_lock
+heap_unlock = micropython.heap_unlock
+PARAM_COUNT = prm.COUNT
+pop = tvmav.pop
+outside = tvmav.outside
 
 
 def cycles(ms, least):
@@ -147,7 +153,6 @@ class App:
         self.stats = Stats(PERIOD_US)
         self.feedback = Feedback(self.drives.fb_of, self.drives.cmd_of, prm.ENC_SHIFT,
                                  prm.ENC_KB, prm.ENC_A, prm.ENC_VMAX, prm.ENC_DT_MAX)
-        self.stuck_joint = -1
         # slices are stored through memoryviews: an array's own slice store allocates a slice
         # object, a memoryview's does not (MP_TYPE_FLAG_SUBSCR_ALLOWS_STACK_SLICE)
         self.sp = memoryview(array("d", [0.0] * (3 * n)))      # the setpoint in use
@@ -163,6 +168,10 @@ class App:
         self.seqs = array("i", [0] * FIFO)
         self.fifo = array("i", [0, 0, FIFO])
         self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, C_D, SP_STRIDE, 3, ARM_SETPOINT_SEQ, C_I))
+        self.link.queue_into(self.fifo, self.ring, self.seqs, self.sp_layout)
+        # where the link's datagrams come from: a socket the C drain reads itself (the
+        # Teensy's), else the layer's link_recv (a bound method made once)
+        self.link_src = getattr(hw, "link_source", None) or hw.link_recv
         self.q_min = prm.Q_MIN           # the joint limits, looked up once
         self.q_max = prm.Q_MAX
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
@@ -192,24 +201,28 @@ class App:
         # the heap is locked in the loop when nothing in it allocates: the C core, and a
         # codec that passes the probe
         self.lock = NATIVE and self.drives.allocation_free()
+        self.routed = self.drives.routed   # [R_SEEN]: the joints whose feedback came
+        # the hardware layer's per-cycle hooks, None where it has nothing to do there
+        self.learn_peer = getattr(hw, "learn_peer", None)
+        self.cycle_done = getattr(hw, "cycle_done", None)
+        self.core_step = self.control.ctl.step
         self.mem_at_start = 0
         self.allocated = 0
 
     # --- the host link -------------------------------------------------------------
     def _drain_link(self):
+        """Every datagram waiting: setpoints are queued in the C drain; what else needs the
+        application comes back here, one frame at a time."""
         link = self.link
-        hw = self.hw
+        src = self.link_src
         while True:
-            kind = link.next(hw)
-            if kind == SETPOINT:         # (the one of every cycle, first)
-                r = tvmav.push(self.fifo, self.ring, self.seqs, link.pay, self.sp_layout)
-                if r == FIFO_FULL:       # the host is too far ahead: this one is dropped
-                    link.bad += 1
-                    self.events |= EV_BAD_LINK
-                elif r:                  # a NaN or an infinity in it
-                    self._fault(R_NONFINITE)
-            elif kind == NONE:
+            kind = link.drain(src)
+            if kind == NONE:
                 return
+            if kind == BAD:              # refused, or a setpoint the full FIFO dropped
+                self.events |= EV_BAD_LINK
+            elif kind == NONFINITE:      # a NaN or an infinity in a setpoint
+                self._fault(R_NONFINITE)
             elif kind == HEARTBEAT:
                 if self.host_age >= HOST_LOST_CYCLES:
                     self._heartbeat()    # a host (back) on the link: it need not wait 1 s
@@ -227,20 +240,18 @@ class App:
                     link.param_value(prm.IDS, self.params, i, prm.COUNT)
             elif kind == PARAM_LIST:
                 self.listing = 0
-            elif kind == BAD:
-                self.events |= EV_BAD_LINK
 
     def _take_setpoint(self):
         """One setpoint a cycle from the FIFO (in every state: HOLD drains it unused)."""
         s = self.state
         guard = s == TRACKING or s == ARMED
-        seq = tvmav.pop(self.fifo, self.ring, self.seqs, self.sp, self.q_min if guard else None,
-                        self.q_max)
+        seq = pop(self.fifo, self.ring, self.seqs, self.sp, self.q_min if guard else None,
+                  self.q_max)
         if seq == FIFO_EMPTY:
             return
         if seq == FIFO_OUTSIDE:
             self._hold(R_LIMIT)          # a setpoint beyond a joint limit is not applied
-            seq = tvmav.pop(self.fifo, self.ring, self.seqs, self.sp, None, None)
+            seq = pop(self.fifo, self.ring, self.seqs, self.sp, None, None)
         self.seq = seq
         self.sp_age = 0
         self.have_setpoint = True
@@ -362,17 +373,6 @@ class App:
             self.hold[:] = self.q_des
         self.state = HOLD
 
-    def _ages(self):
-        """Before the link is read: the oldest drive's feedback age, cycles since a setpoint;
-        the stuck-encoder test on this cycle's frames."""
-        feedback = self.feedback
-        self.fb_age = feedback.update(self.drives.seen())
-        self.stuck_joint = feedback.stuck
-        if self.sp_age < AGE_CAP:
-            self.sp_age += 1
-        if self.host_age < AGE_CAP:
-            self.host_age += 1
-
     def _supervise(self):
         d = self.drives
         if d.events_unknown:
@@ -384,14 +384,14 @@ class App:
         if d.faults:
             self._fault(R_DRIVE_FAULT)
         s = self.state
-        if self.stuck_joint >= 0 and (s == ARMED or s == TRACKING or s == HOLD):
+        if self.feedback.stuck >= 0 and (s == ARMED or s == TRACKING or s == HOLD):
             self._fault(R_ENCODER_STUCK)
             d.send_enable(False)         # open the loop: the drives' brakes hold the arm
             s = FAULT
         if (s == ARMED or s == TRACKING) and self.host_age >= HOST_LOST_CYCLES:
             self._hold(R_HOST_LOST)
             s = HOLD
-        if (s == ARMED or s == TRACKING) and tvmav.outside(self.q, prm.Q_MIN, prm.Q_MAX) >= 0:
+        if (s == ARMED or s == TRACKING) and outside(self.q, self.q_min, self.q_max) >= 0:
             self._hold(R_LIMIT)          # the measured position beyond a joint limit
             s = HOLD
         if s == BOOT:
@@ -414,8 +414,9 @@ class App:
         s = self.state
         c = self.control
         tau = self.tau
-        if s == TRACKING:
-            status = c.step(self.q, self.qd, self.q_des, self.qd_des, self.qdd_des, tau)
+        if s == TRACKING:               # the core's step itself (Control.step's)
+            status = self.core_step(self.q, self.qd, self.q_des, self.qd_des, self.qdd_des, tau)
+            c.status = status
         elif s == ARMED or s == HOLD:
             status = c.step(self.q, self.qd, self.hold, self.zero, self.zero, tau)
         elif s == FAULT and not (self.reason & R_STOP):
@@ -435,83 +436,117 @@ class App:
         self.link.heartbeat(s, MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, status)
 
     # --- one cycle -------------------------------------------------------------------
+    # The hot path keeps its objects in locals and calls a method only where the work is
+    # (on this port a bytecode call costs ~740 M7 instructions, an attribute ~150).
     def cycle_once(self):
         """One control cycle after the tick (the frames of the cycle already dispatched)."""
         t0 = ticks_us()
-        self.drives.take()
-        self._ages()
+        drives = self.drives
+        if drives.pending:               # frames left to unpack (no C router)
+            drives.take()
+        # the watchdog's ages, before the link is read: the oldest drive's feedback, cycles
+        # since a setpoint and since the host's HEARTBEAT; the stuck-encoder test on this
+        # cycle's frames (one C call, tvude.Feedback)
+        routed = self.routed
+        self.fb_age = self.feedback.update(routed[R_SEEN])
+        if self.sp_age < AGE_CAP:
+            self.sp_age += 1
+        if self.host_age < AGE_CAP:
+            self.host_age += 1
         self._drain_link()
         self._take_setpoint()
         self._supervise()
         self._torques()
-        k = self.hw.k                    # the tick's number (the rig's cycle k)
-        self.drives.send_torques(self.tau, k & 0xFF)
+        hw = self.hw
+        k = hw.k                         # the tick's number (the rig's cycle k)
+        drives.send_torques(self.tau, k & 0xFF)
         link = self.link
-        if self.cycle % TELEMETRY_DECIMATION == 0:
+        cycle = self.cycle
+        if cycle % TELEMETRY_DECIMATION == 0:
             c = self.control
             c.diagnostics()
-            d = self.drives
             link.telemetry(k & SEQ_MASK, PERIOD_US, self.seq, self.fifo[1], self.state,
                            self.controller, self.reason | self.events, c.status, self.stats,
-                           d.faults, d.fault_joints, c.e, c.d_hat, c.kappa)
-        if self.cycle % RATE_HZ == 0:
+                           drives.faults, drives.fault_joints, c.e, c.d_hat, c.kappa)
+        if cycle % RATE_HZ == 0:
             self._heartbeat()
-        if self.listing < prm.COUNT:
-            for _ in range(PARAMS_PER_CYCLE):
-                link.param_value(prm.IDS, self.params, self.listing, prm.COUNT)
-                self.listing += 1
-                if self.listing >= prm.COUNT:
-                    break
-        link.flush(self.hw)
-        self.hw.cycle_done()
+        if self.listing < PARAM_COUNT:
+            self._list_params()
+        if link.tx_n:
+            link.flush(hw)
+        if self.cycle_done is not None:
+            self.cycle_done()
         self.stats.done(ticks_diff(ticks_us(), t0))
-        self.drives.new_cycle()
+        routed[R_SEEN] = 0               # drives.new_cycle()
+        if drives.events_unknown or drives.events_malformed:
+            drives.new_cycle()
         self.events = 0
-        self.cycle = (self.cycle + 1) & SEQ_MASK
+        self.cycle = (cycle + 1) & SEQ_MASK
+
+    def _list_params(self):
+        """PARAMS_PER_CYCLE PARAM_VALUEs of the list being streamed."""
+        link = self.link
+        for _ in range(PARAMS_PER_CYCLE):
+            link.param_value(prm.IDS, self.params, self.listing, PARAM_COUNT)
+            self.listing += 1
+            if self.listing >= PARAM_COUNT:
+                break
 
     def run(self, cycles=-1):
         """Run until the hardware layer stops (or `cycles` cycles). Returns the cycle count.
 
-        With the C core the heap is locked around the tick and the cycle: anything that
-        allocates raises MemoryError there, which is a FAULT (R_ALLOC), not a GC pause later.
-        gc.mem_alloc() is sampled when the host link is up and at the end (self.allocated)."""
+        With the C core the heap is locked around the tick and the cycle (one lock: the
+        hardware layer's learn_peer, which may allocate, runs unlocked between them where it
+        has one): anything that allocates raises MemoryError there, which is a FAULT
+        (R_ALLOC), not a GC pause later. gc.mem_alloc() is sampled when the host link is up
+        and at the end (self.allocated)."""
         hw = self.hw
         drives = self.drives
+        wait_tick = hw.wait_tick
+        learn_peer = self.learn_peer
+        stats_tick = self.stats.tick
+        cycle_once = self.cycle_once
         gc.collect()
-        if self.lock:
+        lock = self.lock
+        if lock:
             gc.disable()   # so that an allocation shows in gc.mem_alloc() as well
         sampled = False
         done = 0
         while cycles < 0 or done < cycles:
-            if self.lock:
-                micropython.heap_lock()
+            ticked = False
+            if lock:
+                heap_lock()
             try:
-                missed = hw.wait_tick(drives)
-                if self.lock:
-                    micropython.heap_unlock()
+                missed = wait_tick(drives)
+                ticked = True
+                if missed < 0:
+                    if lock:
+                        heap_unlock()
+                    break
+                if learn_peer is not None:
+                    if lock:
+                        heap_unlock()
+                    learn_peer()          # may allocate (a new client): outside the lock
+                    if lock:
+                        heap_lock()
+                if not sampled and hw.peer is not None:
+                    self.mem_at_start = gc.mem_alloc()
+                    sampled = True
+                stats_tick(hw.tick_us, missed)
+                if missed:
+                    self.events |= EV_OVERRUN
+                cycle_once()
+                if lock:
+                    heap_unlock()
             except MemoryError:
-                micropython.heap_unlock()
+                heap_unlock()
                 self._alloc_fault()
-                missed = 0
-            if missed < 0:
-                break
-            hw.learn_peer()               # start-up only: may allocate, so outside the lock
-            if not sampled and hw.peer is not None:
-                self.mem_at_start = gc.mem_alloc()
-                sampled = True
-            self.stats.tick(hw.tick_us, missed)
-            if missed:
-                self.events |= EV_OVERRUN
-            if self.lock:
-                micropython.heap_lock()
-            try:
-                self.cycle_once()
-                if self.lock:
-                    micropython.heap_unlock()
-            except MemoryError:
-                micropython.heap_unlock()
-                self._alloc_fault()
-                self.cycle_once()         # again unlocked: the safe torques and DONE go out
+                lock = False
+                if not ticked:            # in the tick: the cycle runs on, unlocked
+                    if learn_peer is not None:
+                        learn_peer()
+                    stats_tick(hw.tick_us, 0)
+                cycle_once()              # (again) unlocked: the safe torques and DONE go out
             done += 1
         self.allocated = gc.mem_alloc() - self.mem_at_start if sampled else -1
         gc.enable()

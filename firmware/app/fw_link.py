@@ -93,6 +93,18 @@ PARAM_LIST = const(5)
 HEARTBEAT = const(6)
 BAD = const(7)
 OTHER = const(8)        # a good frame the firmware has no use for
+NONFINITE = const(9)    # drain(): a setpoint with a NaN or an infinity (not queued)
+# drain()'s kinds, in tvmav.drain's order: NONE, SETPOINT, HEARTBEAT, BAD, OTHER, NONFINITE
+KINDS = bytes((NONE, SETPOINT, HEARTBEAT, BAD, OTHER, NONFINITE))
+# self.ls: the datagram in rx (its length, its next frame's offset), the refusals, the sender
+LS_RX_N = const(0)
+LS_RX_AT = const(1)
+LS_UNSIGNED = const(2)
+LS_SIGNATURE = const(3)
+LS_REPLAY = const(4)
+LS_BAD = const(5)
+LS_SYSID = const(6)
+LS_COMPID = const(7)
 SEQ_MASK = const(0x3FFFFFFF)  # ints stay small (no long-int allocation on 32-bit ports)
 RX_LEN = const(1024)
 TX_LEN = const(2048)
@@ -161,19 +173,15 @@ class Link:
         if key is not None:
             tvmav.set_key(self.st, key, link_id, timestamp or bytes(6))
         self.rx = bytearray(RX_LEN + 1)   # one byte more: a longer datagram shows (dropped)
-        self.rx_n = 0       # bytes of the datagram in rx
-        self.rx_at = 0      # where its next frame starts
+        # the datagram in rx (its length, where its next frame starts), the frames refused
+        # (unsigned, signature, replay, bad), the sender of the last frame returned
+        self.ls = array("i", [0] * 8)
         self.pay = bytearray(PAY_LEN)   # the payload of the frame `next` returned
         self.reads = _read_table(n)
-        self.sysid = 0      # its sender
-        self.compid = 0
+        self.ctx = None     # drain()'s buffers (queue_into)
         self.tx = bytearray(TX_LEN)
         self.tx_n = 0
         self.seq = 0        # MAVLink sequence of the frames sent
-        self.rejected_unsigned = 0
-        self.rejected_signature = 0
-        self.rejected_replay = 0
-        self.bad = 0
         # the loop's signals (the telemetry's): written by the app, packed from here;
         # memoryviews, whose slice stores do not allocate
         self.q = memoryview(array("d", [0.0] * n))
@@ -182,41 +190,79 @@ class Link:
         self.drive_faults = bytearray(n)   # ARM_STATUS's, per joint, when a drive has one
 
     # --- in --------------------------------------------------------------------------
+    @property
+    def rejected_unsigned(self):
+        return self.ls[LS_UNSIGNED]
+
+    @property
+    def rejected_signature(self):
+        return self.ls[LS_SIGNATURE]
+
+    @property
+    def rejected_replay(self):
+        return self.ls[LS_REPLAY]
+
+    @property
+    def bad(self):
+        return self.ls[LS_BAD]
+
+    @property
+    def sysid(self):
+        return self.ls[LS_SYSID]
+
+    @property
+    def compid(self):
+        return self.ls[LS_COMPID]
+
+    def queue_into(self, fifo, ring, seqs, layout):
+        """The setpoint FIFO drain() pushes into (tvmav.push's buffers)."""
+        self.ctx = (self.st, self.rx, self.ls, self.pay, self.reads, fifo, ring, seqs, layout,
+                    KINDS)
+
+    def drain(self, src):
+        """The link read until a frame needs the application (tvmav.drain, one C call):
+        setpoints queued on the way, NONE when nothing more waits, else the frame's kind
+        (COMMAND, PARAM_*, a signed HEARTBEAT; BAD: refused, counted; NONFINITE). `src`: the
+        hardware layer's link_source, a socket or its link_recv."""
+        return tvmav.drain(src, self.ctx)
+
     def next(self, hw):
-        """The next frame (a datagram is read when the last is used up): its kind."""
-        at = self.rx_at
-        if at >= self.rx_n:
+        """The next frame (a datagram is read when the last is used up): its kind. A setpoint
+        is left in self.pay (drain() queues it instead)."""
+        ls = self.ls
+        at = ls[LS_RX_AT]
+        if at >= ls[LS_RX_N]:
             got = hw.link_recv(self.rx)
-            self.rx_n = got
-            self.rx_at = at = 0
+            ls[LS_RX_N] = got or 0
+            ls[LS_RX_AT] = at = 0
             if not got:
                 return NONE
             if got > RX_LEN:             # longer than the buffer: not read, dropped
-                self.rx_n = 0
-                self.bad += 1
+                ls[LS_RX_N] = 0
+                ls[LS_BAD] += 1
                 return BAD
-        r = tvmav.take(self.st, self.rx, at, self.rx_n, self.pay, self.reads)
-        self.rx_at = at + (r >> 8)
+        r = tvmav.take(self.st, self.rx, at, ls[LS_RX_N], self.pay, self.reads)
+        ls[LS_RX_AT] = at + (r >> 8)
         kind = r & 0xFF
-        if kind == SETPOINT:             # the one of every cycle: nothing more to do here
+        if kind == SETPOINT:
             return SETPOINT
         if kind < 16:
             if kind == HEARTBEAT and not self.rx[at + 2] & 1:
                 return OTHER             # an unsigned one (a ground station watching) is not
                                          # the host's: it must not keep the host watchdog fed
             if kind != OTHER:
-                self.sysid = self.rx[at + 5]
-                self.compid = self.rx[at + 6]
+                ls[LS_SYSID] = self.rx[at + 5]
+                ls[LS_COMPID] = self.rx[at + 6]
             return kind
         verdict = kind >> 4              # refused: counted
         if verdict == REPLAY:
-            self.rejected_replay += 1
+            ls[LS_REPLAY] += 1
         elif verdict == UNSIGNED:
-            self.rejected_unsigned += 1
+            ls[LS_UNSIGNED] += 1
         elif verdict == BAD_SIGNATURE or verdict == NO_KEY:   # NO_KEY: signed, and no key set
-            self.rejected_signature += 1
+            ls[LS_SIGNATURE] += 1
         else:                            # BAD_CRC, MISMATCH (a setpoint not of n joints), or
-            self.bad += 1                # NOT_FRAME (not MAVLink 2: the rest is dropped)
+            ls[LS_BAD] += 1              # NOT_FRAME (not MAVLink 2: the rest is dropped)
         return BAD
 
     def setpoint_seq(self):
@@ -292,14 +338,15 @@ class Link:
                           self.q, self.qd, self.tau)
         at += tvmav.frame(b, at, (s0 + 1) & 0xFF, st, OUT_ARM_ESTIMATE, k, n, e, d_hat, kappa)
         drive_faults = NO_FAULTS
+        ls = self.ls
         if fault_joints:
             drive_faults = self.drive_faults
             for j in range(n):
                 drive_faults[j] = faults & 0xFF if fault_joints & (1 << j) else 0
         at += tvmav.frame(b, at, (s0 + 2) & 0xFF, st, OUT_ARM_STATUS, k, state, controller,
                           reason, status, stats.mean, stats.jitter, stats.max_exec,
-                          stats.overruns, self.rejected_unsigned & 0xFFFF,
-                          self.rejected_signature & 0xFFFF, self.rejected_replay & 0xFFFF,
-                          self.bad & 0xFFFF, drive_faults)
+                          stats.overruns, ls[LS_UNSIGNED] & 0xFFFF,
+                          ls[LS_SIGNATURE] & 0xFFFF, ls[LS_REPLAY] & 0xFFFF,
+                          ls[LS_BAD] & 0xFFFF, drive_faults)
         self.tx_n = at
         self.seq = (s0 + 3) & 0xFF

@@ -309,3 +309,61 @@ def accept(st, buf, off, extra):
 
 def send_n(sock, buf, n):
     return sock.send(bytes(buf[:n]))
+
+
+def _recv(src, rx):
+    if callable(src):
+        return src(rx) or 0
+    while True:
+        try:
+            data = src.recv(len(rx))
+        except OSError:
+            return 0
+        if data:
+            rx[0:len(data)] = data
+            return len(data)
+
+
+def drain(src, ctx):
+    """As the C module's: the link read until a frame needs the application (its kind)."""
+    st, rx, ls, pay, reads, fifo, ring, seqs, layout, kinds = ctx
+    k_none, k_setpoint, k_heartbeat, k_bad, k_other, k_nonfinite = kinds
+    while True:
+        at = ls[1]
+        if at < 0 or at >= ls[0]:
+            got = _recv(src, rx)
+            ls[0] = 0
+            ls[1] = at = 0
+            if got <= 0:
+                return k_none
+            if got > len(rx) - 1:
+                ls[5] += 1
+                return k_bad
+            ls[0] = got
+        r = take(st, rx, at, ls[0], pay, reads)
+        ls[1] = at + (r >> 8)
+        kind = r & 0xFF
+        if kind == k_setpoint:
+            p = push(fifo, ring, seqs, pay, layout)
+            if p == FIFO_FULL:
+                ls[5] += 1
+                return k_bad
+            if p == FIFO_NONFINITE:
+                return k_nonfinite
+            continue
+        if kind < 16:
+            if kind == k_other or (kind == k_heartbeat and not rx[at + 2] & 1):
+                continue
+            ls[6] = rx[at + 5]
+            ls[7] = rx[at + 6]
+            return kind
+        verdict = kind >> 4
+        if verdict == REPLAY:
+            ls[4] += 1
+        elif verdict == UNSIGNED:
+            ls[2] += 1
+        elif verdict == BAD_SIGNATURE or verdict == NO_KEY:
+            ls[3] += 1
+        else:
+            ls[5] += 1
+        return k_bad

@@ -32,6 +32,9 @@ FRAME_MAX = 280
 
 
 class Hardware:
+    learn_peer = None    # no per-cycle hooks (fw_app skips them)
+    cycle_done = None
+
     def __init__(self, frames, setpoint, commands, cycles, key=None, spare=0):
         self.frames = tuple((can_id, memoryview(data)) for can_id, data in frames)
         self.rx = bytearray(max(1, len(frames)) * REC)
@@ -94,9 +97,6 @@ class Hardware:
         drives.on_frames(self.rx, self.n_frames)
         return 0
 
-    def learn_peer(self):
-        pass
-
     def link_recv(self, buf):
         s = self.link_step
         if s == DUE_SETPOINT:
@@ -141,6 +141,3 @@ class Hardware:
         self.last_id = ids[-1]
         data = datas[-1]
         self.last_data[0:len(data)] = data
-
-    def cycle_done(self):
-        pass

@@ -45,6 +45,9 @@ def _key():
 
 
 class Hardware:
+    learn_peer = None    # no per-cycle hooks (fw_app skips them)
+    cycle_done = None
+
     def __init__(self, period_us, host="192.168.1.10", address="192.168.1.20",
                  netmask="255.255.255.0", gateway="192.168.1.1"):
         self.cans = tuple(CAN(b + 1, BITRATE) for b in range(N_BUSES))
@@ -67,6 +70,7 @@ class Hardware:
         self.link.setblocking(False)
         self.link.connect(socket.getaddrinfo(host, TELEMETRY_PORT)[0][-1])
         self.peer = host
+        self.link_source = self.link   # read by the C drain itself (tvmav.drain)
         self.key = _key()
         self.timestamp = bytes(6)   # no clock: the first accepted host message sets it
         self.ticks = array("i", [0])
@@ -96,9 +100,6 @@ class Hardware:
             drives.on_frames(drives.rx, count)
         return missed
 
-    def learn_peer(self):
-        pass
-
     def link_recv(self, buf):
         got = recv_once(self.link, buf)
         while got == 0:     # an empty datagram: skipped (0 would end the cycle's link drain)
@@ -114,6 +115,3 @@ class Hardware:
 
     def can_send_all(self, bus_of, ids, datas):
         self.tx_drops += send_all(self.sends, bus_of, ids, datas)
-
-    def cycle_done(self):
-        pass

@@ -493,14 +493,13 @@ static int32_t *ints_of(mp_obj_t obj, size_t *len) {
 // queued): the message in `pay` into the next free slot. layout (bytes): the offset of the first
 // group, its count, wire code, the stride of the groups, how many, then the offset of the
 // sequence number (u32, kept to 30 bits as get does) and its code
-static mp_obj_t tvmav_push(size_t n_args, const mp_obj_t *args) {
-    (void)n_args;
-    size_t flen, rlen, slen, plen, llen;
-    int32_t *fifo = ints_of(args[0], &flen);
-    double *ring = doubles_of(args[1], &rlen, MP_BUFFER_WRITE);
-    int32_t *seqs = ints_of(args[2], &slen);
-    const uint8_t *pay = bytes_of(args[3], &plen, MP_BUFFER_READ);
-    const uint8_t *lay = bytes_of(args[4], &llen, MP_BUFFER_READ);
+static int push_one(mp_obj_t fifo_in, mp_obj_t ring_in, mp_obj_t seqs_in, const uint8_t *pay,
+    size_t plen, mp_obj_t layout_in) {
+    size_t flen, rlen, slen, llen;
+    int32_t *fifo = ints_of(fifo_in, &flen);
+    double *ring = doubles_of(ring_in, &rlen, MP_BUFFER_WRITE);
+    int32_t *seqs = ints_of(seqs_in, &slen);
+    const uint8_t *lay = bytes_of(layout_in, &llen, MP_BUFFER_READ);
     need(flen, 3);
     need(llen, 7);
     size_t slots = fifo[2], off = lay[0], count = lay[1], stride = lay[3], times = lay[4];
@@ -517,7 +516,7 @@ static mp_obj_t tvmav_push(size_t n_args, const mp_obj_t *args) {
     need(plen, off + (times - 1) * stride + count * size);
     need(plen, lay[5] + wire_size(lay[6]));
     if ((size_t)fifo[1] >= slots) {
-        return MP_OBJ_NEW_SMALL_INT(FIFO_FULL);
+        return FIFO_FULL;
     }
     size_t i = (fifo[0] + fifo[1]) % slots;
     double *d = ring + i * width;
@@ -530,11 +529,18 @@ static mp_obj_t tvmav_push(size_t n_args, const mp_obj_t *args) {
         }
     }
     if (bad) {
-        return MP_OBJ_NEW_SMALL_INT(FIFO_NONFINITE);
+        return FIFO_NONFINITE;
     }
     seqs[i] = (int32_t)((uint64_t)get_value(pay + lay[5], lay[6]) & 0x3FFFFFFF);
     fifo[1] += 1;
-    return MP_OBJ_NEW_SMALL_INT(FIFO_OK);
+    return FIFO_OK;
+}
+
+static mp_obj_t tvmav_push(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    size_t plen;
+    const uint8_t *pay = bytes_of(args[3], &plen, MP_BUFFER_READ);
+    return MP_OBJ_NEW_SMALL_INT(push_one(args[0], args[1], args[2], pay, plen, args[4]));
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_push_obj, 5, 5, tvmav_push);
 
@@ -825,19 +831,13 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_accept_obj, 4, 4, tvmav_accept)
 // BAD_CRC, BAD_SIGNATURE, NO_KEY, REPLAY, UNSIGNED (a signed-only message without a
 // signature), MISMATCH (the check byte) or NOT_FRAME (no whole MAVLink 2 frame here: size is
 // then the rest, avail - off).
-static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
-    (void)n_args;
-    uint8_t *st = state_of(args[0]);
-    size_t blen, plen_max, tlen;
-    const uint8_t *b = bytes_of(args[1], &blen, MP_BUFFER_READ);
-    size_t off = mp_obj_get_int(args[2]), avail = mp_obj_get_int(args[3]);
-    uint8_t *pay = bytes_of(args[4], &plen_max, MP_BUFFER_WRITE);
-    const uint8_t *tab = bytes_of(args[5], &tlen, MP_BUFFER_READ);
+static int take_frame(uint8_t *st, const uint8_t *b, size_t blen, size_t off, size_t avail,
+    uint8_t *pay, size_t plen_max, const uint8_t *tab, size_t tlen) {
     need(tlen, 2);
     size_t size = avail <= blen ? whole_frame(b, off, avail) : 0;
     if (size == 0) {
         size = avail > off ? avail - off : 0;
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | (NOT_FRAME << 4));
+        return (int)((size << 8) | (NOT_FRAME << 4));
     }
     const uint8_t *f = b + off;
     uint32_t msgid = f[7] | ((uint32_t)f[8] << 8) | ((uint32_t)f[9] << 16);
@@ -849,27 +849,148 @@ static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
         }
     }
     if (m == NULL) {
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | tab[0]);
+        return (int)((size << 8) | tab[0]);
     }
     int verdict = verify(st, f, m[3]);
     if (verdict != OK_SIGNED && verdict != OK_UNSIGNED) {
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | (verdict << 4));
+        return (int)((size << 8) | (verdict << 4));
     }
     size_t plen = f[1] < plen_max ? f[1] : plen_max;
     memcpy(pay, f + HEADER_LEN, plen);
     memset(pay + plen, 0, plen_max - plen);
     if (m[5] && verdict != OK_SIGNED) {
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | (UNSIGNED << 4));
+        return (int)((size << 8) | (UNSIGNED << 4));
     }
     if (m[6] != 0xFF && m[6] < plen_max && pay[m[6]] != 0 && pay[m[6]] != tab[1]) {
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | tab[0]);
+        return (int)((size << 8) | tab[0]);
     }
     if (m[7] != 0xFF && (m[7] >= plen_max || pay[m[7]] != m[8])) {
-        return MP_OBJ_NEW_SMALL_INT((size << 8) | (MISMATCH << 4));
+        return (int)((size << 8) | (MISMATCH << 4));
     }
-    return MP_OBJ_NEW_SMALL_INT((size << 8) | (m[4] & 0x0F));
+    return (int)((size << 8) | (m[4] & 0x0F));
+}
+
+static mp_obj_t tvmav_take(size_t n_args, const mp_obj_t *args) {
+    (void)n_args;
+    uint8_t *st = state_of(args[0]);
+    size_t blen, plen_max, tlen;
+    const uint8_t *b = bytes_of(args[1], &blen, MP_BUFFER_READ);
+    size_t off = mp_obj_get_int(args[2]), avail = mp_obj_get_int(args[3]);
+    uint8_t *pay = bytes_of(args[4], &plen_max, MP_BUFFER_WRITE);
+    const uint8_t *tab = bytes_of(args[5], &tlen, MP_BUFFER_READ);
+    return MP_OBJ_NEW_SMALL_INT(take_frame(st, b, blen, off, avail, pay, plen_max, tab, tlen));
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_take_obj, 6, 6, tvmav_take);
+
+// --- the link drain --------------------------------------------------------------------------
+// drain(src, ctx) -> kind: the host link read until a frame needs the application, in one call
+// (from bytecode it was two link.next and two link_recv calls a cycle, take and push: ~17 000
+// M7 instructions beside the hash). Datagrams come from `src`: a socket (read once, as
+// tvude.recv_once; an empty datagram skipped) or a callable, src(rx) -> its length (0 or
+// None: nothing waiting). Each frame is take()n; a setpoint is push()ed into the FIFO and the
+// drain goes on, as it does past a frame of no use here (OTHER, an unsigned HEARTBEAT: a ground
+// station's must not feed the host watchdog); any other message returns its kind (its payload
+// in pay, its sender in ls), a refused frame BAD (counted), a setpoint that did not fit BAD
+// (counted), one with a NaN or an infinity NONFINITE, and NONE when nothing more is waiting.
+// ctx: (st, rx, ls, pay, reads, fifo, ring, seqs, layout, kinds): take's and push's buffers;
+// rx one byte longer than a datagram may be (a longer one is dropped, BAD); ls array('i'):
+// the datagram's length and its next frame's offset, the refusals (unsigned, signature, replay,
+// bad) and the last sender (sysid, compid); kinds (bytes): the application's NONE, SETPOINT,
+// HEARTBEAT, BAD, OTHER and NONFINITE.
+enum { LS_RX_N, LS_RX_AT, LS_UNSIGNED, LS_SIGNATURE, LS_REPLAY, LS_BAD, LS_SYSID, LS_COMPID,
+       LS_LEN };
+enum { K_NONE, K_SETPOINT, K_HEARTBEAT, K_BAD, K_OTHER, K_NONFINITE, K_LEN };
+#define DRAIN_CTX 10
+
+static mp_int_t recv_datagram(mp_obj_t src, mp_obj_t rx, uint8_t *buf, size_t len) {
+    if (mp_obj_is_callable(src)) {
+        mp_obj_t got = mp_call_function_1(src, rx);
+        return got == mp_const_none ? 0 : mp_obj_get_int(got);
+    }
+    for (;;) {
+        int err;
+        mp_uint_t got = mp_stream_rw(src, buf, len, &err, MP_STREAM_RW_READ | MP_STREAM_RW_ONCE);
+        if (err != 0) {
+            if (mp_is_nonblocking_error(err)) {
+                return 0;
+            }
+            mp_raise_OSError(err);
+        }
+        if (got != 0) {
+            return (mp_int_t)got;
+        }
+    }
+}
+
+static mp_obj_t tvmav_drain(mp_obj_t src, mp_obj_t ctx_in) {
+    size_t n;
+    mp_obj_t *ctx;
+    mp_obj_get_array(ctx_in, &n, &ctx);
+    if (n != DRAIN_CTX) {
+        mp_raise_ValueError(MP_ERROR_TEXT("drain: ctx of 10"));
+    }
+    uint8_t *st = state_of(ctx[0]);
+    size_t blen, llen, plen_max, tlen, klen;
+    uint8_t *rx = bytes_of(ctx[1], &blen, MP_BUFFER_WRITE);
+    int32_t *ls = ints_of(ctx[2], &llen);
+    uint8_t *pay = bytes_of(ctx[3], &plen_max, MP_BUFFER_WRITE);
+    const uint8_t *tab = bytes_of(ctx[4], &tlen, MP_BUFFER_READ);
+    const uint8_t *kinds = bytes_of(ctx[9], &klen, MP_BUFFER_READ);
+    need(llen, LS_LEN);
+    need(klen, K_LEN);
+    need(blen, 2);
+    for (;;) {
+        int32_t at = ls[LS_RX_AT];
+        if (at < 0 || at >= ls[LS_RX_N]) {
+            mp_int_t got = recv_datagram(src, ctx[1], rx, blen);
+            ls[LS_RX_N] = 0;
+            ls[LS_RX_AT] = at = 0;
+            if (got <= 0) {
+                return MP_OBJ_NEW_SMALL_INT(kinds[K_NONE]);
+            }
+            if ((size_t)got > blen - 1) {   // longer than the buffer: not read, dropped
+                ls[LS_BAD] += 1;
+                return MP_OBJ_NEW_SMALL_INT(kinds[K_BAD]);
+            }
+            ls[LS_RX_N] = (int32_t)got;
+        }
+        int r = take_frame(st, rx, blen, at, ls[LS_RX_N], pay, plen_max, tab, tlen);
+        ls[LS_RX_AT] = at + (r >> 8);
+        int kind = r & 0xFF;
+        if (kind == kinds[K_SETPOINT]) {
+            int p = push_one(ctx[5], ctx[6], ctx[7], pay, plen_max, ctx[8]);
+            if (p == FIFO_FULL) {       // the host is too far ahead: this one is dropped
+                ls[LS_BAD] += 1;
+                return MP_OBJ_NEW_SMALL_INT(kinds[K_BAD]);
+            }
+            if (p == FIFO_NONFINITE) {
+                return MP_OBJ_NEW_SMALL_INT(kinds[K_NONFINITE]);
+            }
+            continue;
+        }
+        if (kind < 16) {
+            if (kind == kinds[K_OTHER]
+                || (kind == kinds[K_HEARTBEAT] && !(rx[at + 2] & IFLAG_SIGNED))) {
+                continue;
+            }
+            ls[LS_SYSID] = rx[at + 5];
+            ls[LS_COMPID] = rx[at + 6];
+            return MP_OBJ_NEW_SMALL_INT(kind);
+        }
+        int verdict = kind >> 4;       // refused: counted
+        if (verdict == REPLAY) {
+            ls[LS_REPLAY] += 1;
+        } else if (verdict == UNSIGNED) {
+            ls[LS_UNSIGNED] += 1;
+        } else if (verdict == BAD_SIGNATURE || verdict == NO_KEY) {
+            ls[LS_SIGNATURE] += 1;
+        } else {                        // BAD_CRC, MISMATCH or NOT_FRAME
+            ls[LS_BAD] += 1;
+        }
+        return MP_OBJ_NEW_SMALL_INT(kinds[K_BAD]);
+    }
+}
+static MP_DEFINE_CONST_FUN_OBJ_2(tvmav_drain_obj, tvmav_drain);
 
 // seek(buf, off, avail, msgid) -> the offset of the first whole frame of message `msgid` at or
 // after buf[off] (the frames of one datagram, back to back), or -1
@@ -924,6 +1045,7 @@ static const mp_rom_map_elem_t tvmav_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR_frame_len), MP_ROM_PTR(&tvmav_frame_len_obj) },
     { MP_ROM_QSTR(MP_QSTR_accept), MP_ROM_PTR(&tvmav_accept_obj) },
     { MP_ROM_QSTR(MP_QSTR_take), MP_ROM_PTR(&tvmav_take_obj) },
+    { MP_ROM_QSTR(MP_QSTR_drain), MP_ROM_PTR(&tvmav_drain_obj) },
     { MP_ROM_QSTR(MP_QSTR_frame), MP_ROM_PTR(&tvmav_frame_obj) },
     { MP_ROM_QSTR(MP_QSTR_seek), MP_ROM_PTR(&tvmav_seek_obj) },
     { MP_ROM_QSTR(MP_QSTR_push), MP_ROM_PTR(&tvmav_push_obj) },

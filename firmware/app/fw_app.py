@@ -125,6 +125,7 @@ heap_lock = micropython.heap_lock
 heap_unlock = micropython.heap_unlock
 PARAM_COUNT = prm.COUNT
 pop = tvmav.pop
+drain = tvmav.drain
 outside = tvmav.outside
 
 
@@ -172,6 +173,7 @@ class App:
         # where the link's datagrams come from: a socket the C drain reads itself (the
         # Teensy's), else the layer's link_recv (a bound method made once)
         self.link_src = getattr(hw, "link_source", None) or hw.link_recv
+        self.link_ctx = self.link.ctx
         self.q_min = prm.Q_MIN           # the joint limits, looked up once
         self.q_max = prm.Q_MAX
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
@@ -211,14 +213,17 @@ class App:
 
     # --- the host link -------------------------------------------------------------
     def _drain_link(self):
-        """Every datagram waiting: setpoints are queued in the C drain; what else needs the
-        application comes back here, one frame at a time."""
+        """Every datagram waiting (cycle_once makes the first call itself)."""
+        kind = drain(self.link_src, self.link_ctx)
+        if kind != NONE:
+            self._link_frames(kind)
+
+    def _link_frames(self, kind):
+        """The frames the C drain hands back, one at a time, until none is waiting:
+        setpoints are queued there; what else needs the application comes here."""
         link = self.link
         src = self.link_src
-        while True:
-            kind = link.drain(src)
-            if kind == NONE:
-                return
+        while kind != NONE:
             if kind == BAD:              # refused, or a setpoint the full FIFO dropped
                 self.events |= EV_BAD_LINK
             elif kind == NONFINITE:      # a NaN or an infinity in a setpoint
@@ -240,17 +245,21 @@ class App:
                     link.param_value(prm.IDS, self.params, i, prm.COUNT)
             elif kind == PARAM_LIST:
                 self.listing = 0
+            kind = drain(src, self.link_ctx)
 
     def _take_setpoint(self):
         """One setpoint a cycle from the FIFO (in every state: HOLD drains it unused)."""
         s = self.state
-        guard = s == TRACKING or s == ARMED
-        seq = pop(self.fifo, self.ring, self.seqs, self.sp, self.q_min if guard else None,
-                  self.q_max)
+        self._took(pop(self.fifo, self.ring, self.seqs, self.sp,
+                       self.q_min if s == TRACKING or s == ARMED else None, self.q_max))
+
+    def _took(self, seq):
+        """What pop() said (cycle_once pops inline): a setpoint's sequence number, none, or
+        one beyond a joint limit (not applied: HOLD, and it is taken off unused)."""
         if seq == FIFO_EMPTY:
             return
         if seq == FIFO_OUTSIDE:
-            self._hold(R_LIMIT)          # a setpoint beyond a joint limit is not applied
+            self._hold(R_LIMIT)
             seq = pop(self.fifo, self.ring, self.seqs, self.sp, None, None)
         self.seq = seq
         self.sp_age = 0
@@ -453,8 +462,20 @@ class App:
             self.sp_age += 1
         if self.host_age < AGE_CAP:
             self.host_age += 1
-        self._drain_link()
-        self._take_setpoint()
+        # the host link: setpoints queued in C (tvmav.drain); anything else comes back
+        kind = drain(self.link_src, self.link_ctx)
+        if kind != NONE:
+            self._link_frames(kind)
+        # one setpoint from the FIFO (self._take_setpoint, inline)
+        s = self.state
+        seq = pop(self.fifo, self.ring, self.seqs, self.sp,
+                  self.q_min if s == TRACKING or s == ARMED else None, self.q_max)
+        if seq >= 0:
+            self.seq = seq
+            self.sp_age = 0
+            self.have_setpoint = True
+        elif seq != FIFO_EMPTY:
+            self._took(seq)
         self._supervise()
         self._torques()
         hw = self.hw

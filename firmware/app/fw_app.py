@@ -384,10 +384,13 @@ class App:
 
     def _supervise(self):
         d = self.drives
-        if d.events_unknown:
-            self.events |= EV_UNKNOWN_FRAME
-        if d.events_malformed:
-            self.events |= EV_BAD_FRAME
+        if d.events_unknown or d.events_malformed:   # this cycle's; read once, so cleared
+            if d.events_unknown:
+                self.events |= EV_UNKNOWN_FRAME
+            if d.events_malformed:
+                self.events |= EV_BAD_FRAME
+            d.events_unknown = 0
+            d.events_malformed = 0
         if d.stop:
             self._fault(R_STOP)
         if d.faults:
@@ -498,9 +501,7 @@ class App:
         if self.cycle_done is not None:
             self.cycle_done()
         self.stats.done(ticks_diff(ticks_us(), t0))
-        routed[R_SEEN] = 0               # drives.new_cycle()
-        if drives.events_unknown or drives.events_malformed:
-            drives.new_cycle()
+        routed[R_SEEN] = 0               # drives.new_cycle() (its events: _supervise)
         self.events = 0
         self.cycle = (cycle + 1) & SEQ_MASK
 

@@ -103,6 +103,7 @@ class Drives:
         self.bus_of = tuple(bus.BUS_OF_JOINT)
         self.cmd_id = tuple(bus.CMD_ID)
         self.enable = bytearray(bus.ENABLE_LEN)
+        self.send_all = getattr(hw, "can_send_all", None)   # bound once: one load a cycle
         # an allocation-free pack from the torque array when the codec has one
         self.pack_cmd = getattr(bus, "pack_cmd_from", _pack_cmd_value)
         self.pending = 0     # joints whose feedback on_frame copied and take() is to unpack
@@ -251,7 +252,7 @@ class Drives:
 
     def send_torques(self, tau, seq):
         bus.pack_cmd_all(self.cmd_all, tau, seq)
-        self.hw.can_send_all(self.bus_of, self.cmd_id, self.cmd_of)
+        self.send_all(self.bus_of, self.cmd_id, self.cmd_of)
 
     def send_enable(self, on):
         hw = self.hw

@@ -28,6 +28,7 @@ from array import array  # noqa: E402
 import fw_link  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
+import tvude_mav as mavdef  # noqa: E402
 
 host, port = arg("--rig").split(":")
 HUB = socket.getaddrinfo(host, int(port))[0][-1]
@@ -113,8 +114,9 @@ def drain_link():
         if kind == fw_link.NONE:
             return
         if kind == fw_link.SETPOINT:
-            for part, at in enumerate((8, 80, 152)):   # q_des, qd_des, qdd_des: double[9]
-                fw_link.tvmav.getf(mav.pay, at, sp, part * N, N, 100)
+            for part, at in enumerate((mavdef.ARM_SETPOINT_Q_DES, mavdef.ARM_SETPOINT_QD_DES,
+                                       mavdef.ARM_SETPOINT_QDD_DES)):
+                fw_link.tvmav.getf(mav.pay, at, sp, part * N, N, mavdef.ARM_SETPOINT_Q_DES_T)
             for i in range(N):
                 q_des[i], qd_des[i], qdd_des[i] = sp[i], sp[N + i], sp[2 * N + i]
             have_setpoint = True

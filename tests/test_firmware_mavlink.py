@@ -2,8 +2,10 @@
 the C module tvmav) against pymavlink (mavgen's module of the same dialect): the frames the
 firmware sends are byte-identical to pymavlink's for the same message, sequence number, key,
 link id and timestamp; pymavlink's frames are read back by the firmware, and unsigned,
-forged and replayed ones are refused and counted. In the real unix firmware build, and with
-the Python stand-in of the C module (fw_tvmav) under the plain interpreter."""
+forged and replayed ones are refused and counted, frame by frame (Link.next) and through the
+loop's drain (tvmav.drain: setpoints queued in the FIFO on the way). In the real unix
+firmware build, and with the Python stand-in of the C module (fw_tvmav) under the plain
+interpreter."""
 
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ N = 6
 
 FIRMWARE_SIDE = """
 import fw_link
+import tvude_mav as M
 from array import array
 class HW:
     def __init__(s, frames): s.sent = []; s.frames = list(frames)
@@ -52,13 +55,31 @@ while True:
     if k == fw_link.NONE: break
     kinds.append(k)
     if k == fw_link.SETPOINT:
-        for part, at in enumerate((8, 80, 152)):
-            fw_link.tvmav.getf(link.pay, at, sp, 6 * part, 6, 100)
+        for part, at in enumerate((M.ARM_SETPOINT_Q_DES, M.ARM_SETPOINT_QD_DES,
+                                   M.ARM_SETPOINT_QDD_DES)):
+            fw_link.tvmav.getf(link.pay, at, sp, 6 * part, 6, M.ARM_SETPOINT_Q_DES_T)
         print('SETPOINT', link.setpoint_seq(), bytes(sp).hex())
     if k == fw_link.COMMAND:
         print('COMMAND', link.command(), link.command_arg())
 print('KINDS', ' '.join(str(k) for k in kinds))
 print('COUNTS', link.rejected_unsigned, link.rejected_signature, link.rejected_replay, link.bad)
+# the same datagrams through the loop's drain (tvmav.drain: the setpoints queued on the way)
+hw = HW(INCOMING)
+link = fw_link.Link(6, hw, KEY, TS6)
+fifo = array('i', [0, 0, 4]); ring = array('d', [0.0] * 72); seqs = array('i', [0] * 4)
+link.queue_into(fifo, ring, seqs, bytes((M.ARM_SETPOINT_Q_DES, 6, M.ARM_SETPOINT_Q_DES_T,
+                                         M.ARM_SETPOINT_QD_DES - M.ARM_SETPOINT_Q_DES, 3,
+                                         M.ARM_SETPOINT_SEQ, 73)))
+kinds = []
+while True:
+    k = link.drain(hw.link_recv)
+    if k == fw_link.NONE: break
+    kinds.append(k)
+    if k == fw_link.COMMAND:
+        print('DCOMMAND', link.command(), link.command_arg(), link.sysid, link.compid)
+print('DKINDS', ' '.join(str(k) for k in kinds))
+print('DQUEUED', fifo[1], seqs[0], bytes(ring[0:18]).hex())
+print('DCOUNTS', link.rejected_unsigned, link.rejected_signature, link.rejected_replay, link.bad)
 """
 
 
@@ -134,6 +155,15 @@ def _check(out: str, values) -> None:
     assert lines["KINDS"].split() == ["1", "2", "7", "7", "7", "7", "8", "7", "8", "7"]
     # rejected unsigned, signature, replay (2); bad: the 5-joint setpoint and the garbage
     assert lines["COUNTS"].split() == ["1", "1", "2", "2"]
+    # the drain: the setpoint queued (not returned), the command returned with its sender
+    # (pymavlink's ground station), every refusal BAD and counted the same, what is of no use
+    # here (the watcher's HEARTBEAT, the command for system 7) skipped
+    assert lines["DCOMMAND"] == "53750 2 255 190"
+    assert lines["DKINDS"].split() == ["2", "7", "7", "7", "7", "7", "7"]
+    queued, seq, got = lines["DQUEUED"].split()
+    assert (int(queued), int(seq)) == (1, 5)
+    assert bytes.fromhex(got) == struct.pack(f"<{len(values)}d", *values)
+    assert lines["DCOUNTS"].split() == ["1", "1", "2", "2"]
 
 
 def test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks(tmp_path):

@@ -3,9 +3,9 @@
 A cycle (the hard path, every tick, heap locked with the C core):
   1. the tick; the hardware layer hands over the CAN frames received (drives.on_frame), and
      every feedback frame is unpacked in one call (drives.take);
-  2. the host link drained (each frame's CRC, signature and replay window checked, setpoints
-     queued in the FIFO, commands applied: the only parsing), one setpoint taken from the
-     FIFO (tvmav.push, tvmav.pop);
+  2. the host link drained (tvmav.drain, one C call: each frame's CRC, signature and replay
+     window checked, setpoints queued in the FIFO; commands applied here: the only parsing),
+     one setpoint taken from the FIFO (tvmav.pop);
   3. supervision: the watchdog's ages, drive faults, STOP, the state machine;
   4. the step (the C core) for the state, or zero / the safe torques;
   5. the command frames packed and sent; 6. loop statistics.
@@ -78,8 +78,11 @@ from tvude_mav import (
     ARM_CMD_RESET,
     ARM_CMD_SET_CONTROLLER,
     ARM_SETPOINT_Q_DES,
+    ARM_SETPOINT_Q_DES_T,
     ARM_SETPOINT_QD_DES,
+    ARM_SETPOINT_QD_DES_T,
     ARM_SETPOINT_QDD_DES,
+    ARM_SETPOINT_QDD_DES_T,
     ARM_SETPOINT_SEQ,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_MODE_FLAG_SAFETY_ARMED,
@@ -105,13 +108,14 @@ FIFO = const(32)             # setpoints buffered (one consumed a cycle)
 FIFO_EMPTY = tvmav.FIFO_EMPTY
 FIFO_OUTSIDE = tvmav.FIFO_OUTSIDE
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
-C_D = const(100)             # ord("d")
 C_F = const(102)             # ord("f")
 C_I = const(73)              # ord("I")
 # a setpoint's q_des, qd_des, qdd_des: three arrays of the same length, back to back
+# (of one wire type, the dialect's: tvmav.push converts it)
 SP_STRIDE = ARM_SETPOINT_QD_DES - ARM_SETPOINT_Q_DES
-if ARM_SETPOINT_QDD_DES - ARM_SETPOINT_QD_DES != SP_STRIDE:
-    raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des not evenly spaced")
+if ARM_SETPOINT_QDD_DES - ARM_SETPOINT_QD_DES != SP_STRIDE \
+        or not ARM_SETPOINT_Q_DES_T == ARM_SETPOINT_QD_DES_T == ARM_SETPOINT_QDD_DES_T:
+    raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des not evenly spaced or typed")
 # STATUSTEXTs (severity WARNING) of a refused PARAM_SET; constants: nothing is formatted
 T_UNKNOWN = b"PARAM_SET refused: unknown id"
 T_RANGE = b"PARAM_SET refused: out of range"
@@ -168,7 +172,8 @@ class App:
         self.ring = array("d", [0.0] * (FIFO * 3 * n))
         self.seqs = array("i", [0] * FIFO)
         self.fifo = array("i", [0, 0, FIFO])
-        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, C_D, SP_STRIDE, 3, ARM_SETPOINT_SEQ, C_I))
+        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, ARM_SETPOINT_Q_DES_T, SP_STRIDE, 3,
+                                ARM_SETPOINT_SEQ, C_I))
         self.link.queue_into(self.fifo, self.ring, self.seqs, self.sp_layout)
         # where the link's datagrams come from: a socket the C drain reads itself (the
         # Teensy's), else the layer's link_recv (a bound method made once)

@@ -15,9 +15,9 @@ limit (`qdd_max`, default q̇_max / 0.1 s; `np.inf` gives eq. (2) alone) —, V_
 twist + feedback on the pose error (log map); q̈_des is the QP solution's time derivative along
 the path (see `tvude.codegen.ik`). `ClampingIK` is the baseline the paper compares against: the
 same damped pseudo-inverse, then the velocity and the position clipped. Both run as one
-generated C function through ctypes (`host/ik_lib.py`): about 12 300 instructions (~2 µs) a
-step in C, 3 µs through `step` from Python; `run` loops in C (and over a hold stops at the
-IK's fixed point, whose results it copies: the same bits). Setpoints: docs/ik.md.
+generated C function through ctypes (`host/ik_lib.py`): about 10 700 instructions (~2 µs) a
+step in C, 3 µs through `step` from Python; `run` loops in C (and over a hold, `tvude_ik_hold`
+stops at the IK's fixed point, whose results it copies: the same bits). Setpoints: docs/ik.md.
 
 Degraded cases never give NaN and never pass a limit; they are reported in `Plan.messages`
 (and the per-step status bits `STATUS`): an unreachable target (best effort, `TRACKING`), a
@@ -39,6 +39,7 @@ from tvude.codegen.model import Robot
 from .ik_lib import IKLibrary
 from .trajectory import (
     CartesianSamples,
+    Hold,
     JointMove,
     JointSamples,
     Trajectory,
@@ -48,7 +49,22 @@ from .trajectory import (
 )
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qdd_des, status
-_HOLD_CHUNK = 64  # steps between the fixed-point checks of a hold (`_run_cartesian`)
+_ZERO6 = np.zeros(6)  # a held reference's twist and twist rate
+
+
+def _constant_tail(s: CartesianSamples) -> int:
+    """The first row of the samples' tail of references equal to their last one. Searched
+    from the end in blocks doubling in size: a line's tail is a row or two, a hold's all."""
+    K = len(s.T)
+    refs = (s.T.reshape(K, 16), s.V, s.A)
+    end, size = K - 1, 1
+    while end > 0:
+        lo = max(0, end - size)
+        same = np.logical_and.reduce([(x[lo:end] == x[-1]).all(axis=1) for x in refs])
+        if not same.all():
+            return lo + int(np.flatnonzero(~same)[-1]) + 1
+        end, size = lo, 2 * size
+    return 0
 
 
 # the tuning a planner takes: every IK parameter but the period and the mode it sets itself
@@ -230,27 +246,32 @@ class CartesianIK:
                "qdd_des": np.empty((K, n)), "err": np.zeros((K, 6)), "sigma": np.full(K, np.nan),
                "status": np.zeros(K, dtype=np.uint32)}
         self.reset(q0)
+        bounds = np.searchsorted(seg, np.arange(len(traj.segments) + 1))  # seg: sorted
         for i, s in enumerate(traj.segments):
-            rows = np.flatnonzero(seg == i)
-            if rows.size == 0:
+            a, b = int(bounds[i]), int(bounds[i + 1])  # the segment's rows
+            if a == b:
                 continue
-            samples = traj.sample_segment(i, t[rows])
+            first = i == 0 or traj.segments[i - 1].kind != "cartesian"
+            if isinstance(s, Hold) and s.kind == "cartesian":  # one reference, held
+                if first:
+                    self._check_start(s.pose, i)
+                self.ctx.hold(s.pose, _ZERO6, _ZERO6, b - a, out, a)
+                continue
+            samples = traj.sample_segment(i, t[a:b])
             if isinstance(samples, CartesianSamples):
-                if i == 0 or traj.segments[i - 1].kind != "cartesian":
+                if first:
                     self._check_start(samples.T[0], i)
-                got = self._run_cartesian(samples)
-                for k, v in got.items():
-                    out[k][rows] = v
+                self._run_cartesian(samples, out, a)
             else:
                 if (isinstance(s, JointMove) and i > 0 and s.start.size == n
                         and traj.segments[i - 1].kind == "cartesian"):
                     s = s.with_start(self.ctx.q)  # from where the IK arrived (no jump)
-                    got = s.sample(np.clip(t[rows] - traj.starts[i], 0.0, s.duration))
-                    samples = JointSamples(t[rows], got.q, got.qd, got.qdd)
+                    got = s.sample(np.clip(t[a:b] - traj.starts[i], 0.0, s.duration))
+                    samples = JointSamples(t[a:b], got.q, got.qd, got.qdd)
                 self._joint_segment(samples, i, s)
-                out["q_des"][rows], out["qd_des"][rows] = samples.q, samples.qd
-                out["qdd_des"][rows] = samples.qdd
-                nxt = s.end if rows[-1] + 1 < K else samples.q[-1]
+                out["q_des"][a:b], out["qd_des"][a:b] = samples.q, samples.qd
+                out["qdd_des"][a:b] = samples.qdd
+                nxt = s.end if b < K else samples.q[-1]
                 self.ctx.reset(nxt)
         end = traj.segments[-1].end
         plan = Plan(t, out["q_des"], out["qd_des"], out["qdd_des"], out["status"], out["err"],
@@ -259,32 +280,16 @@ class CartesianIK:
         plan.messages = describe(self, plan, q0)
         return plan
 
-    def _run_cartesian(self, s: CartesianSamples) -> dict:
-        """ctx.run over the samples. Over their tail of identical references (a hold), the
-        stepping stops at the first step that leaves the IK's state (`IKContext.state`) as it
-        was: each later step would repeat that one exactly, so its results are copied."""
-        ctx, K = self.ctx, len(s.T)
-        same = ((s.T == s.T[-1]).all(axis=(1, 2)) & (s.V == s.V[-1]).all(axis=1)
-                & (s.A == s.A[-1]).all(axis=1))
-        changed = np.flatnonzero(~same)
-        tail = int(changed[-1]) + 1 if changed.size else 0
-        out = ctx.outputs(K)
-        ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, 0)
-        k = tail
-        while k < K:
-            chunk = min(_HOLD_CHUNK, K - k)
-            if chunk > 1:
-                ctx.run(s.T[k:k + chunk - 1], s.V[k:k + chunk - 1], s.A[k:k + chunk - 1], out, k)
-                k += chunk - 1
-            before, steps = ctx.state(), ctx.ctx.steps
-            ctx.run(s.T[k:k + 1], s.V[k:k + 1], s.A[k:k + 1], out, k)
-            k += 1
-            if steps > 0 and ctx.state() == before and k < K:  # a fixed point
-                for v in out.values():
-                    v[k:] = v[k - 1]
-                ctx.ctx.steps += K - k
-                break
-        return out
+    def _run_cartesian(self, s: CartesianSamples, out: dict, start: int) -> None:
+        """ctx.run over the samples, into `out`'s rows from `start` on. Over their tail of
+        identical references (a hold) ctx.hold, which stops at the first step that leaves the
+        IK's state (`IKContext.state`) as it was and copies its results: each later step
+        would repeat that one exactly."""
+        K = len(s.T)
+        tail = _constant_tail(s)
+        if tail:
+            self.ctx.run(s.T[:tail], s.V[:tail], s.A[:tail], out, start)
+        self.ctx.hold(s.T[-1], s.V[-1], s.A[-1], K - tail, out, start + tail)
 
     def _check_start(self, T: np.ndarray, i: int) -> None:
         here = np.asarray(self.robot.fk(self.ctx.q), dtype=float)
@@ -349,7 +354,7 @@ class ClampingIK(CartesianIK):
 # -- messages ------------------------------------------------------------------------------------
 def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) row ranges where mask is true."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
@@ -365,6 +370,12 @@ def describe(ik: CartesianIK, plan: Plan, q0: np.ndarray) -> list[str]:
     """Plain-language report of what the status bits say, one line each."""
     msgs: list[str] = []
     names, t, st = ik.robot.joint_names, plan.t, plan.status
+    seen = int(np.bitwise_or.reduce(st)) if st.size else 0  # the bits set at some step
+
+    def runs(bit: str) -> list[tuple[int, int]]:
+        """The row ranges where `bit` is set (not looked for when it never is)."""
+        return _intervals((st & BIT[bit]).astype(bool)) if seen & BIT[bit] else []
+
     margin = ik.options.limit_margin
     outside = (q0 < ik.q_min) | (q0 > ik.q_max)
     if outside.any():
@@ -374,26 +385,28 @@ def describe(ik: CartesianIK, plan: Plan, q0: np.ndarray) -> list[str]:
         msgs.append(f"start outside the position limits: joint {names[j]} at {q0[j]:.4g} rad, "
                     f"limits [{ik.q_min[j]:.4g}, {ik.q_max[j]:.4g}]; driven back at most at its "
                     f"velocity limit, {when}")
-    for a, b in _intervals((st & BIT["POS_LIMIT"]).astype(bool)):
+    for a, b in runs("POS_LIMIT"):
         q = plan.q_des[a:b]
         near = np.minimum(q - ik.q_min, ik.q_max - q).min(0)
         joints = [names[j] for j in np.flatnonzero(near < 0.2 + margin)] or ["?"]
         msgs.append(f"{_span(t, a, b)}: {_joints(joints)} slowed by the position limit")
-    for a, b in _intervals((st & BIT["VEL_LIMIT"]).astype(bool)):
+    for a, b in runs("VEL_LIMIT"):
         qd = plan.qd_des[a:b]
         at = ((qd >= ik.qd_max * (1 - 1e-9)) | (qd <= ik.qd_min * (1 - 1e-9))).any(0)
         joints = [names[j] for j in np.flatnonzero(at)] or ["?"]
         msgs.append(f"{_span(t, a, b)}: {_joints(joints)} at the velocity limit")
-    for a, b in _intervals((st & BIT["SINGULAR"]).astype(bool)):
+    for a, b in runs("SINGULAR"):
         msgs.append(f"{_span(t, a, b)}: near a singularity (smallest singular value down to "
                     f"{np.nanmin(plan.sigma[a:b]):.2g}); damped")
-    for a, b in _intervals((st & BIT["TRACKING"]).astype(bool)):
+    for a, b in runs("TRACKING"):
         e = plan.err[a:b]
         msgs.append(f"{_span(t, a, b)}: path not followed, pose error up to "
                     f"{np.linalg.norm(e[:, 3:], axis=1).max() * 1e3:.3g} mm / "
                     f"{np.linalg.norm(e[:, :3], axis=1).max() * 1e3:.3g} mrad")
     for bit, text in (("MAXITER", "the QP hit its iteration cap (best feasible point used)"),
                       ("BAD_OUTPUT", "the IK step failed numerically (the arm was held still)")):
+        if not seen & BIT[bit]:
+            continue
         rows = np.flatnonzero(st & BIT[bit])
         if rows.size:
             msgs.append(f"{text} at {rows.size} steps, first at t = {t[rows[0]]:.3f} s")

@@ -11,18 +11,23 @@
 #define ZERO ((tvude_real)0)
 #define ONE ((tvude_real)1)
 
+/* branch-free (the inputs are checked every step): x - x is 0 for every finite x and NaN for
+ * an infinite or NaN one, so a sum of them is 0 exactly when all are finite */
 static int finite_all(const tvude_real *v, int m) {
+    tvude_real s0 = ZERO, s1 = ZERO;
     int i;
-    for (i = 0; i < m; i++)
-        if (!(v[i] - v[i] == 0)) return 0;
-    return 1;
+    for (i = 0; i + 1 < m; i += 2) {
+        s0 += v[i] - v[i];
+        s1 += v[i + 1] - v[i + 1];
+    }
+    if (i < m) s0 += v[i] - v[i];
+    return s0 + s1 == ZERO;
 }
 
 static int not_nan(const tvude_real *v, int m) {
-    int i;
-    for (i = 0; i < m; i++)
-        if (v[i] != v[i]) return 0;
-    return 1;
+    int i, nan = 0;
+    for (i = 0; i < m; i++) nan |= v[i] != v[i];
+    return !nan;
 }
 
 /* sqrt of the smallest Cholesky pivot of the Gram matrix of J (6 x N, column-major): an
@@ -207,6 +212,15 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     return status;
 }
 
+static void store(const tvude_ik_ctx *c, int32_t k, tvude_real *q_des, tvude_real *qd_des,
+                  tvude_real *qdd_des, tvude_real *err, tvude_real *sigma) {
+    memcpy(q_des + TVUDE_IK_N * k, c->q_des, sizeof c->q_des);
+    memcpy(qd_des + TVUDE_IK_N * k, c->qd_des, sizeof c->qd_des);
+    memcpy(qdd_des + TVUDE_IK_N * k, c->qdd_des, sizeof c->qdd_des);
+    memcpy(err + 6 * k, c->err, sizeof c->err);
+    sigma[k] = c->sigma;
+}
+
 uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
@@ -215,15 +229,40 @@ uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
     int32_t k;
     for (k = 0; k < steps; k++) {
         uint32_t s = tvude_ik_step(c, pose + 16 * k, twist + 6 * k, accel + 6 * k);
-        memcpy(q_des + TVUDE_IK_N * k, c->q_des, sizeof c->q_des);
-        memcpy(qd_des + TVUDE_IK_N * k, c->qd_des, sizeof c->qd_des);
-        memcpy(qdd_des + TVUDE_IK_N * k, c->qdd_des, sizeof c->qdd_des);
-        memcpy(err + 6 * k, c->err, sizeof c->err);
-        sigma[k] = c->sigma;
+        store(c, k, q_des, qd_des, qdd_des, err, sigma);
         status[k] = s;
         all |= s;
     }
     return all;
+}
+
+int32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
+                      const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
+                      tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
+                      tvude_real *sigma, uint32_t *status) {
+    int32_t k, j;
+    for (k = 0; k < steps; k++) {
+        tvude_real q[TVUDE_IK_N], qd[TVUDE_IK_N];
+        signed char act[TVUDE_IK_N];
+        const int started = c->steps > 0; /* the first step differs (mode 1's rate) */
+        uint32_t s;
+        memcpy(q, c->q, sizeof q);
+        memcpy(qd, c->qd_des, sizeof qd);
+        memcpy(act, c->act, sizeof act);
+        s = tvude_ik_step(c, pose, twist, accel);
+        store(c, k, q_des, qd_des, qdd_des, err, sigma);
+        status[k] = s;
+        if (started && !memcmp(q, c->q, sizeof q) && !memcmp(qd, c->qd_des, sizeof qd) &&
+            !memcmp(act, c->act, sizeof act)) { /* a fixed point */
+            for (j = k + 1; j < steps; j++) {
+                store(c, j, q_des, qd_des, qdd_des, err, sigma);
+                status[j] = s;
+            }
+            c->steps += (uint32_t)(steps - 1 - k);
+            return k + 1;
+        }
+    }
+    return k;
 }
 
 uint32_t tvude_ik_ctx_size(void) { return (uint32_t)sizeof(tvude_ik_ctx); }

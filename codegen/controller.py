@@ -6,7 +6,7 @@ Every step has the same signature, so that one C core runs any of them:
 
   q, qd                       measured joint positions and velocities        n each
   q_des, qd_des, qdd_des      setpoint                                       n each
-  x                           controller state (`STATE`)                     7n + 1
+  x                           controller state (`STATE`)                     2n + 1
   p                           run-time parameters (`params.PARAMS`)
   d                           derived parameters, `derive(p)` (`DERIVED`)    6n
   tau                         applied torque, saturated at ±τ_max             n
@@ -31,9 +31,11 @@ from .momentum import momentum_terms
 from .names import CONTROLLERS
 from .rnea import gravity_torque
 from .torque_law import CORIOLIS, GAIN_FORMS, pd_ff_law, saturate, sliding, ude_law
-from .ude import filter_coefficients, ude_step
+from .ude import filter_coefficients, ude_carry, ude_estimate
 
-STATE = ("P_f", "H_f", "tau_f", "P_prev", "H_prev", "tau_prev", "kappa")  # n each, then started
+# n each, then started; ude_carry: the UDE filters' one state (`ude`: the part of the next
+# sample's filtered value known at this one), kappa: the gain of eq. (19)
+STATE = ("ude_carry", "kappa")
 # computed once per parameter change: the filter coefficients, and 1/k, 1 − a, λT so that the
 # loop multiplies instead of dividing and does not recompute products of parameters
 DERIVED = ("a", "b0", "b1", "inv_k", "one_minus_a", "lam_T")
@@ -99,15 +101,14 @@ def build_step(robot: Robot, controller: str, first: bool | None = None,
         tau_cmd = pd_ff_law(chain, e, ed, q_des, qd_des, qdd_des,
                             par["kp"], par["kd"], par["fc"], par["eps"])
         tau, sat = saturate(tau_cmd, par["tau_max"])
-        new = dict(st, tau_prev=tau)
+        new = dict(st)
         d_hat, kappa = ca.SX.zeros(n), ca.SX.zeros(n)
         # the estimator does not run: a later switch to UDE/TvUDE restarts it (started = 0)
         started = 0
     else:
         Pm, Hm = momentum_terms(chain, q, qd)
-        d_hat, Pf, Hf, tauf = ude_step(Pm, Hm, st["P_prev"], st["H_prev"], st["tau_prev"],
-                                       st["P_f"], st["H_f"], st["tau_f"], first,
-                                       par["warm_start"], inv_k, a, b0, b1, one_minus_a)
+        d_hat, D_f, Y = ude_estimate(Pm, Hm, st["ude_carry"], first, par["warm_start"],
+                                     inv_k, b0)
         kappa = par["kappa"]
         if controller == "tvude":
             kappa_prev = ca.if_else(first, par["kappa"], st["kappa"])
@@ -115,7 +116,8 @@ def build_step(robot: Robot, controller: str, first: bool | None = None,
                               par["kappa"], par["kappa_max"], par["phi_abs"])
         tau_cmd = ude_law(chain, q, qd, z, zd, S, d_hat, kappa, coriolis, gain_form)
         tau, sat = saturate(tau_cmd, par["tau_max"])
-        new = dict(P_f=Pf, H_f=Hf, tau_f=tauf, P_prev=Pm, H_prev=Hm, tau_prev=tau, kappa=kappa)
+        # the filters see the torque applied over the coming period, saturated
+        new = dict(ude_carry=ude_carry(D_f, Y, tau, a, b1, one_minus_a), kappa=kappa)
         started = 1
     x_next = ca.vertcat(*[new[name] for name in STATE], started)
     diag = ca.vertcat(e, S, d_hat, kappa, sat)

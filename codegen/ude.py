@@ -15,8 +15,16 @@ its input behaves between samples:
   d acting on a rigid body d̂[j] = d (1 − a^j) to round-off (tests/test_controllers.py).
 b0 + b1 = 1 − a: all three filters have the same pole and the same DC gain.
 
+One state for the three filters. Eq. (11) reads d̂ = P/k + D_f with D_f = H_f − P_f/k − τ_f,
+and the filters are linear with one pole, so D_f is itself one filter, of Y = H − P/k and τ:
+  D_f[j] = a D_f[j−1] + b0 Y[j] + b1 Y[j−1] − (1 − a) τ[j−1].
+It runs in transposed direct form: the state `carry` is the part of D_f[j+1] known at sample j,
+  carry[j] = a D_f[j] + b1 Y[j] − (1 − a) τ[j],   D_f[j+1] = carry[j] + b0 Y[j+1],
+so n numbers are stored instead of six filters' 6n, and a step costs 10 operations a joint
+instead of 17. The same filters in exact arithmetic; in floating point they differ by round-off.
+
 Start (step 0, filters at their initial values, no update): zero (the paper) or, with
-warm start, P_f = P[0], H_f = τ_f = H[0], so that d̂[0] = 0.
+warm start, P_f = P[0], H_f = τ_f = H[0], so that D_f[0] = −P[0]/k and d̂[0] = 0.
 """
 
 from __future__ import annotations
@@ -35,20 +43,18 @@ def filter_coefficients(T, k):
     return a, b0, b1, one_minus_a
 
 
-def ude_step(P, H, P_prev, H_prev, tau_prev, Pf, Hf, tauf, first, warm, inv_k, a, b0, b1,
-             one_minus_a):
-    """One UDE step: returns (d̂, P_f, H_f, τ_f) at the current sample.
+def ude_estimate(P, H, carry, first, warm, inv_k, b0):
+    """d̂ at the current sample, eq. (11): returns (d̂, D_f, Y) — D_f and Y for `ude_carry`.
 
     `first` is 1 on the first step after a reset; `warm` selects the warm start; `inv_k` is
-    1/k and `one_minus_a` 1 − a (derived parameters: the loop neither divides nor subtracts
-    constants)."""
-    Pf_run = a * Pf + b0 * P + b1 * P_prev
-    Hf_run = a * Hf + b0 * H + b1 * H_prev
-    tauf_run = a * tauf + one_minus_a * tau_prev
-    Pf0 = warm * P  # initial values: zero, or the first sample (warm start)
-    Hf0 = warm * H
-    Pf_new = ca.if_else(first, Pf0, Pf_run)
-    Hf_new = ca.if_else(first, Hf0, Hf_run)
-    tauf_new = ca.if_else(first, Hf0, tauf_run)
-    d_hat = (P - Pf_new) * inv_k + Hf_new - tauf_new  # eq. (11)
-    return d_hat, Pf_new, Hf_new, tauf_new
+    1/k (a derived parameter: the loop does not divide)."""
+    P_k = P * inv_k
+    Y = H - P_k
+    D_f = ca.if_else(first, -(warm * P_k), carry + b0 * Y)
+    return P_k + D_f, D_f, Y  # eq. (11): (P − P_f)/k + H_f − τ_f = P/k + D_f
+
+
+def ude_carry(D_f, Y, tau, a, b1, one_minus_a):
+    """The state for the next sample, once the torque `tau` applied over the coming period is
+    known (`one_minus_a`: 1 − a, a derived parameter)."""
+    return a * D_f + b1 * Y - one_minus_a * tau

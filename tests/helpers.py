@@ -30,7 +30,7 @@ def random_states(robot, count: int, seed: int):
 
 def random_cases(robot, params, count, seed):
     """Random measured states, setpoints, states and valid parameters (T, k, gains varied)."""
-    from tvude.codegen.controller import build_derive
+    from tvude.codegen.controller import build_derive, state_size
 
     rng = np.random.default_rng(seed)
     n = robot.n
@@ -43,7 +43,7 @@ def random_cases(robot, params, count, seed):
         p["kappa_max"] = p["kappa"] * rng.uniform(1, 3, n)
         p["phi_abs"] = float(rng.integers(0, 2))
         p["warm_start"] = float(rng.integers(0, 2))
-        x = rng.uniform(-5, 5, 7 * n + 1)
+        x = rng.uniform(-5, 5, state_size(n))
         x[-1] = float(rng.integers(0, 2))
         yield (*rng.uniform(-2, 2, (5, n)), x, p.vector,
                np.asarray(derive(p.vector), dtype=float).ravel())

@@ -25,13 +25,16 @@ def turntable(tmp_path_factory):
     return robot, params, CoreLibrary.build(d / "core")
 
 
-def _run_turntable(turntable, disturbance, steps, mode="ude"):
-    """Hold q = 0 under d(t); return times and (d̂, d) at each sample."""
+def _run_turntable(turntable, disturbance, steps, mode="ude", qd0=0.0, warm_start=0.0):
+    """Hold q = 0 under d(t), from q̇ = `qd0`; return times and (d̂, d) at each sample."""
     robot, params, lib = turntable
     M = float(np.asarray(robot.M(np.zeros(1))).item())
     ctl = lib.controller()
     ctl.set_mode(mode)
-    q, qd = 0.0, 0.0
+    p = params.copy()
+    p["warm_start"] = warm_start
+    assert ctl.set_params(p.vector) == 0
+    q, qd = 0.0, qd0
     zero = np.zeros(1)
     out = []
     for j in range(steps):
@@ -83,6 +86,23 @@ def test_constant_disturbance_is_estimated_as_exp(turntable):
     expected = d * (1 - np.exp(-t / k))
     assert np.abs(d_hat - expected).max() < 1e-12
     assert d_hat[-1] == pytest.approx(d, rel=1e-5)
+
+
+@pytest.mark.parametrize("warm_start", [0.0, 1.0])
+def test_start_from_motion_cold_and_warm(turntable, warm_start):
+    """No disturbance, the arm moving at the start (P[0] = M q̇0 ≠ 0). Cold start (the
+    filters from zero): d̂ = P[0]/k at the first sample, decaying as a^j = e^{−jT/k}, exactly.
+    Warm start (the filters from the first sample): d̂ = 0 from the first sample on."""
+    robot, k, qd0 = turntable[0], 0.05, 0.3
+    rows = _run_turntable(turntable, Constant(0.0), 300, qd0=qd0, warm_start=warm_start)
+    t, d_hat = rows[:, 0], rows[:, 1]
+    kick = float(np.asarray(robot.M(np.zeros(1))).item()) * qd0 / k
+    expected = (1 - warm_start) * kick * np.exp(-t / k)
+    assert np.abs(d_hat - expected).max() < 1e-12 * kick
+    if warm_start:
+        assert d_hat[0] == 0.0
+    else:
+        assert d_hat[0] == pytest.approx(kick, rel=1e-15)
 
 
 def test_theorem_1_bound_holds(turntable):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tvude.codegen.controller import DERIVED, build_derive, build_step, state_size
+from tvude.codegen.controller import DERIVED, STATE, build_derive, build_step, state_size
 from tvude.codegen.params import controller_params
 
 
@@ -25,7 +25,8 @@ def test_inertia_form_is_the_diagonal_form_with_k_equal_m_kappa(default_arm, con
         q, qd, q_des, qd_des, qdd_des = (rng.uniform(-1, 1, n) for _ in range(5))
         x = rng.uniform(-1, 1, state_size(n))
         x[-1] = 1.0  # started
-        x[6 * n:7 * n] = p["kappa"]
+        at = STATE.index("kappa") * n
+        x[at:at + n] = p["kappa"]
         out = {f: [np.asarray(v).ravel() for v in steps[f](q, qd, q_des, qd_des, qdd_des, x,
                                                            p.vector, d)]
                for f in steps}

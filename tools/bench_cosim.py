@@ -150,6 +150,7 @@ def peer_loop(bench, f, d, sp) -> None:
     """The closed loop through fmpy's high-level API and CasADi's evaluation of the step."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
+    from tvude.codegen.controller import state_size
 
     md = read_model_description(str(bench.fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -167,7 +168,7 @@ def peer_loop(bench, f, d, sp) -> None:
         s.setReal([vr[f"q0[{i + 1}]"] for i in range(n)], list(sp.q[0]))
         s.setBoolean([vr["payload_attached"]], [False])
         s.exitInitializationMode()
-        x = np.zeros(7 * n + 1)
+        x = np.zeros(state_size(n))
         p = bench.params.vector
         t = 0.0
         for k in range(len(sp.t)):

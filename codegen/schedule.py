@@ -2,18 +2,22 @@
 
 The emitted C is straight-line code, and the C compiler keeps its statement order closely
 when it allocates registers; with more live values than floating-point registers (16 on the
-Cortex-M7's FPv5-D16) the rest go to the stack and back, one load or store each. CasADi's
-depth-first order computes many values long before their use. `schedule` reorders the
-instruction list with a greedy list scheduler: of the instructions whose operands are ready,
-it takes the one that frees the most values (operands at their last use) less the ones it
-makes live (its result, and an input or constant loaded for it just before), the earliest in
-CasADi's order on a tie; a store to an output goes out as soon as its value is ready. The
-work registers are then reassigned, each free again after its value's last use.
+Cortex-M7's FPv5-D16, 16 on x86-64's SSE2) the rest go to the stack and back, one load or
+store each. CasADi's depth-first order computes many values long before their use. `schedule`
+reorders the instruction list with a greedy list scheduler: of the instructions whose
+operands are ready, it takes the one that frees the most values (operands at their last use)
+less the one it makes live (its result), the earliest in CasADi's order on a tie; a store to
+an output goes out as soon as its value is ready. Inputs and constants are loaded just before
+their first use and are not counted as values made live: they sit in memory already, so
+neither target has to store them to free their register (x86 reads them as memory operands,
+and a reload costs what a load does). Counting them, as a first version did, kept
+computations waiting for want of a register that was not needed, and spilled more: on the
+default arm's TvUDE step 2 495 Cortex-M7 instructions against 2 546, and on x86-64 59 fewer,
+83 on UR5 and 220 on Panda (tools/m7_count.py; callgrind). The work registers are then
+reassigned, each free again after its value's last use.
 
 Only the order changes: every instruction is the same IEEE operation on the same operands,
-so the results are bit for bit those of CasADi's order (tests/test_schedule.py). On the
-default arm's TvUDE step the Cortex-M7 runs 2 810 instructions instead of 2 950
-(tools/m7_count.py); on x86-64 the code is about the same.
+so the results are bit for bit those of CasADi's order (tests/test_schedule.py).
 """
 
 from __future__ import annotations
@@ -60,9 +64,8 @@ def schedule(prog: Program) -> Program:
     def gain(k: int) -> tuple[int, int]:
         a = set(args[k])
         freed = sum(1 for v in a if not lazy[v] and uses_left[v] == 1)
-        loaded = sum(1 for v in a if lazy[v] and not placed[v])
         result = 0 if prog.steps[k].op == ca.OP_OUTPUT else 1
-        return freed - loaded - result, -k
+        return freed - result, -k
 
     while ready:
         k = max(ready, key=gain)

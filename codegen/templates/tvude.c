@@ -126,21 +126,29 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
     uint32_t saturated = 0;
     int32_t i;
     c->steps++;
-    /* one pass over the five inputs: five independent sums, a fixed trip count */
+    /* one pass over the five inputs: independent sums, a fixed trip count; the even and
+     * odd entries in sums of their own (two lanes where the target has them) */
     {
-        tvude_real aq = 0, aqd = 0, ar = 0, ard = 0, ardd = 0;
-        for (i = 0; i < TVUDE_N; ++i) {
-            aq += q[i] - q[i];
-            aqd += qd[i] - qd[i];
-            ar += q_des[i] - q_des[i];
-            ard += qd_des[i] - qd_des[i];
-            ardd += qdd_des[i] - qdd_des[i];
+        tvude_real aq0 = 0, aq1 = 0, ar0 = 0, ar1 = 0;
+        for (i = 0; i + 1 < TVUDE_N; i += 2) {
+            aq0 += q[i] - q[i];
+            aq1 += q[i + 1] - q[i + 1];
+            ar0 += ((qd[i] - qd[i]) + (q_des[i] - q_des[i]))
+                 + ((qd_des[i] - qd_des[i]) + (qdd_des[i] - qdd_des[i]));
+            ar1 += ((qd[i + 1] - qd[i + 1]) + (q_des[i + 1] - q_des[i + 1]))
+                 + ((qd_des[i + 1] - qd_des[i + 1]) + (qdd_des[i + 1] - qdd_des[i + 1]));
         }
-        if (aq == 0) {
+        if (i < TVUDE_N) {
+            aq0 += q[i] - q[i];
+            ar0 += ((qd[i] - qd[i]) + (q_des[i] - q_des[i]))
+                 + ((qd_des[i] - qd_des[i]) + (qdd_des[i] - qdd_des[i]));
+        }
+        aq0 += aq1;
+        if (aq0 == 0) {
             memcpy(c->q_good, q, sizeof c->q_good);
             c->have_good = 1;
         }
-        acc = aq + ((aqd + ar) + (ard + ardd));
+        acc = aq0 + (ar0 + ar1);
     }
     if (acc != 0 || !c->have_good) c->status |= TVUDE_BAD_INPUT;
     if (c->status & (TVUDE_SAFE | TVUDE_BAD_INPUT)) {
@@ -177,8 +185,10 @@ uint32_t tvude_step(tvude_ctx *c, const tvude_real *q, const tvude_real *qd,
     }
     memcpy(tau, c->scratch, TVUDE_N * sizeof *tau);
     c->cur = 1 - c->cur;
-    for (i = 0; i < TVUDE_N; ++i) {
-        if (c->diag[TVUDE_DIAG_SAT + i] != 0) saturated = TVUDE_SATURATED;
+    {   /* the flags are 0 or 1: their sum is 0 only if none is set (no branch a joint) */
+        tvude_real any = 0;
+        for (i = 0; i < TVUDE_N; ++i) any += c->diag[TVUDE_DIAG_SAT + i];
+        if (any != 0) saturated = TVUDE_SATURATED;
     }
     return c->status | saturated;
 }

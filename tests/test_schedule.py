@@ -50,3 +50,51 @@ def test_the_c_core_uses_the_order(robot):
     core = Core.build(robot)
     f = build_step(robot, "tvude", first=False)
     assert core.programs["tvude_step"].steps == schedule(program(f)).steps
+
+
+def _sum_of_products(count: int):
+    """Σ x_i·y_i with every product formed first: `count` results live at once."""
+    import casadi as ca
+
+    x, y = ca.SX.sym("x", count), ca.SX.sym("y", count)
+    return program(ca.Function("f", [x, y], [ca.sum1(x * y)]))
+
+
+def test_spill_model_counts_stores_and_reloads():
+    """No traffic when everything fits; a result evicted costs a store and a reload, an input
+    evicted only its reload; and the first load of an input is not traffic."""
+    from tvude.codegen.schedule import LOADS, operands, spill_traffic
+
+    prog = _sum_of_products(6)
+    args, lazy = operands(prog), [s.op in LOADS for s in prog.steps]
+    order = list(range(len(prog.steps)))  # CasADi's order: the products one after another
+    assert spill_traffic(args, lazy, order, registers=64) == 0
+    # CasADi adds as it goes: the running sum and a product's two factors fit in three
+    assert spill_traffic(args, lazy, order, registers=3) == 0
+    # every product first, then the sum: six products do not fit in three registers
+    products = [k for k, s in enumerate(prog.steps) if s.op == ca_op("MUL")]
+    rest = [k for k in order if k not in products and not lazy[k]]
+    loads = [k for k in order if lazy[k]]
+    spread = loads + products + rest
+    assert spill_traffic(args, lazy, spread, registers=3) > 0
+    assert spill_traffic(args, lazy, spread, registers=8) == 0
+
+
+def ca_op(name: str) -> int:
+    import casadi as ca
+
+    return getattr(ca, f"OP_{name}")
+
+
+@pytest.mark.parametrize("controller", ["tvude", "ude", "pd"])
+def test_the_order_kept_is_the_one_with_less_spill_traffic(robot, controller):
+    from tvude.codegen.schedule import LOADS, _greedy, operands, spill_traffic
+
+    prog = program(build_step(robot, controller, first=False))
+    args, lazy = operands(prog), [s.op in LOADS for s in prog.steps]
+    both = [spill_traffic(args, lazy, _greedy(prog, args, lazy, c)) for c in (True, False)]
+    kept = schedule(prog)
+    kept_args = operands(kept)
+    kept_lazy = [s.op in LOADS for s in kept.steps]
+    assert spill_traffic(kept_args, kept_lazy, list(range(len(kept.steps)))) == min(both)
+    assert min(both) < spill_traffic(args, lazy, list(range(len(prog.steps))))  # CasADi's

@@ -257,13 +257,7 @@ def bus_definition(robot, rate: float) -> BusDefinition:
     checked: ids unique and 11-bit, STOP lowest, every joint on a bus, the load below the
     limit. Errors are one line (ModelError)."""
     cfg = robot.config
-    table = cfg.sections.get("bus", {})
-    where = f"{cfg.path}: [bus]" if cfg.path else "[bus]"
-    if not isinstance(table, dict):
-        raise ModelError(f"{where} is not a table")
-    for key in table:
-        if key not in KEYS:
-            raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(KEYS)})")
+    table, where = cfg.table("bus", KEYS)
     n = robot.n
     rate = _pos(where, "rate", rate)
     bitrate = _int(where, "bitrate", table.get("bitrate", 1_000_000), 10_000, 1_000_000)

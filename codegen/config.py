@@ -60,6 +60,18 @@ class RobotConfig:
     defaults: JointParams = field(default_factory=JointParams)  # for joints not in [joints]
     sections: dict[str, Any] = field(default_factory=dict)  # the raw tables, for other readers
 
+    def table(self, name: str, known: tuple[str, ...]) -> tuple[dict[str, Any], str]:
+        """The raw ``[name]`` table ({} when absent) and where it is, for error messages:
+        a one-line ModelError if it is not a table or has a key not in `known`."""
+        table = self.sections.get(name, {})
+        where = f"{self.path}: [{name}]" if self.path else f"[{name}]"
+        if not isinstance(table, dict):
+            raise ModelError(f"{where} is not a table")
+        for key in table:
+            if key not in known:
+                raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(known)})")
+        return table, where
+
 
 def _number(path: str, where: str, key: str, value: Any, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):

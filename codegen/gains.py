@@ -90,14 +90,8 @@ def stability_settings(robot: Robot, rate: float | None = None, delay: int | Non
     """The config's ``[stability]`` (margin, payloads, delay_steps), ``[controller]`` rate and
     gain_form, and ``[plant] velocity_filter``, overridden by what is given."""
     cfg = robot.config
-    where = f"{cfg.path}: [stability]" if cfg.path else "[stability]"
-    if not isinstance(cfg.sections.get("stability", {}), dict):
-        raise ModelError(f"{where} is not a table")
-    table = dict(cfg.sections.get("stability", {}))
-    known = ("margin", "payloads", "delay_steps")
-    for key in table:
-        if key not in known:
-            raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(known)})")
+    table, where = cfg.table("stability", ("margin", "payloads", "delay_steps"))
+    table = dict(table)
     ctl = cfg.sections.get("controller", {})
     plant = cfg.sections.get("plant", {})
     source = f"{cfg.path}: " if cfg.path else ""

@@ -91,13 +91,7 @@ def _value(where: str, key: str, value, integer: bool):
 def watchdog(config, rate: float) -> Watchdog:
     """The bounds of `config` (a RobotConfig: its ``[watchdog]`` table) at `rate` Hz, checked:
     errors are one line (ModelError)."""
-    table = config.sections.get("watchdog", {})
-    where = f"{config.path}: [watchdog]" if config.path else "[watchdog]"
-    if not isinstance(table, dict):
-        raise ModelError(f"{where} is not a table")
-    for key in table:
-        if key not in KEYS:
-            raise ModelError(f"{where}: unknown key '{key}' (known: {', '.join(KEYS)})")
+    table, where = config.table("watchdog", KEYS)
     out = {}
     for name, (seconds, least, _) in BOUNDS.items():
         s = _value(where, name, table.get(name, seconds), integer=False)

@@ -90,6 +90,7 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     const tvude_real dt = c->par[TVUDE_IK_P_DT], *amax = c->lim + 4 * N;
     tvude_real H[N * N], f[N], lb[N], ub[N], J[6 * N], r[N], dlb[N], dub[N], x[N], y[N];
     tvude_real Js[6 * N], tool[12]; /* the kinematics at q, for the rate */
+    tvude_real aux[TVUDE_IK_NAUX];  /* the rate's terms that do not depend on x */
     tvude_real pv_lo[N], pv_hi[N];    /* the position and velocity bounds alone */
     boxqp_factor fac;                 /* H_FF's factor, from the solve to the rate */
     signed char lo_acc[N], hi_acc[N]; /* 1: bound from the acceleration limit, 2: the other */
@@ -108,8 +109,8 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     for (i = 0; i < N; i++)
         if (c->q[i] < qmin[i] || c->q[i] > qmax[i]) inside = 0;
     if (!inside) status |= TVUDE_IK_OUTSIDE;
-    tvude_ik_gen_ik_step_terms(c->q, pose, twist, c->par, c->lim, H, f, lb, ub, c->err, J, Js,
-                               tool);
+    tvude_ik_gen_ik_step_kin(c->q, pose, twist, c->par, c->lim, H, f, lb, ub, c->err, J, Js,
+                             tool, aux);
     memcpy(pv_lo, lb, sizeof lb);
     memcpy(pv_hi, ub, sizeof ub);
     if (c->par[TVUDE_IK_P_MODE] == ONE) { /* baseline: damped pseudo-inverse, then clamp */
@@ -156,8 +157,8 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
         memcpy(x, c->qd_des, sizeof x); /* warm start: the last solution and active set */
         it = boxqp_solve_f(N, H, f, lb, ub, (int)c->par[TVUDE_IK_P_MAX_ITER], x, c->act, &fac);
         if (it == BOXQP_MAXITER) status |= TVUDE_IK_MAXITER;
-        tvude_ik_gen_ik_step_rate(c->q, x, pose, twist, accel, c->par, c->lim, Js, tool, r, dlb,
-                                  dub);
+        tvude_ik_gen_ik_step_rate_aux(c->q, x, pose, twist, accel, c->par, c->lim, Js, tool,
+                                      aux, r, dlb, dub);
         for (i = 0; i < N; i++) {
             tvude_real d_lo = dlb[i], d_hi = dub[i];
             if (lo_acc[i]) d_lo = lo_acc[i] == 1 ? -amax[i] : d_hi;

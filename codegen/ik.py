@@ -30,7 +30,9 @@ constrained, damped generalisation of J q̈ = V̇ − J̇ q̇): with r = d/dt (H
 q̈_A = d/dt of the active bounds and H_FF q̈_F = −r_F − H_FA q̈_A on the free joints
 (`boxqp_rate`). r, dlb and dub come from forward-mode AD here (`build_ik_rate`); the step
 runs its twin `build_ik_step_rate`, the same chain rule from the kinematics the terms already
-computed (`build_ik_step_terms`: no FK and no sin/cos a second time), equal to round-off.
+computed (`build_ik_step_terms`: no FK and no sin/cos a second time), equal to round-off;
+split (`build_ik_step_split`) so that its values that do not depend on x (J, V, λ², so3_log's
+terms) are computed with the terms, once, and the rate does only the rest: the same bits.
 
 `generate_ik(robot, out_dir)` writes tvude_ik_gen.h/.c (generated), tvude_ik.h/.c and
 boxqp.h/.c (hand-written, templates/): C99, no malloc. `tvude codegen` writes them into ik/.

@@ -268,8 +268,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "    if len(body) != KEY_HEX:", "    if len(body) < 2:",
       ("tests/test_sil_service.py::test_a_key_file_of_the_wrong_length_is_one_line",)),
     # -- issues 12–13: the firmware's link and watchdog (each rebuilds the unix firmware) -----
-    M("fw-unsigned-heartbeat-feeds-host-watchdog", "firmware/app/fw_link.py",
-      "if kind == HEARTBEAT and not self.rx[at + 2] & 1:", "if False:",
+    M("fw-unsigned-heartbeat-feeds-host-watchdog", "firmware/mavmod/modtvmav.c",
+      "|| (kind == kinds[K_HEARTBEAT] && !(rx[at + 2] & IFLAG_SIGNED))) {", ") {",
       ("tests/test_firmware_rig.py::test_only_a_signed_heartbeat_feeds_the_host_watchdog",)),
     M("tvmav-replay-of-the-same-timestamp-accepted", "firmware/mavmod/modtvmav.c",
       "if (slot != NULL && ts <= get48(slot + 4)) {", "if (slot != NULL && ts < get48(slot + 4)) {",

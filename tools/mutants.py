@@ -179,6 +179,9 @@ MUTANTS: tuple[Mutant, ...] = (
       "d = rnea(chain, q, qd, qdd_in) - tau", "d = tau - rnea(chain, q, qd, qdd_in)",
       ("tests/test_fmu.py::test_payload_release_steps_d",)),
     # -- IK ----------------------------------------------------------------------------------
+    M("ik-split-mixed-operation-taken-early", "codegen/split.py",
+      "lt = any(is_late[w] for w in a)", "lt = all(is_late[w] for w in a)",
+      ("tests/test_ik_split.py::test_split_early_moves_only_the_early_work",)),
     M("ik-lower-position-bound-loose", "codegen/ik.py",
       'lo = (L["q_min"] + m - q) / tau', 'lo = (L["q_min"] - 0.05 + m - q) / tau',
       ("tests/test_ik_position_bound.py",)),

@@ -1,0 +1,161 @@
+#!/usr/bin/env python3
+"""Machine instructions of one default bench run (tools/bench_cosim.py's: default arm, TvUDE,
+the free scenario, 5 s at 1 kHz), counted by callgrind: the host-independent figure behind
+its real-time factor (wall times on a shared host vary by 2× between sessions; these do not).
+
+The run is made as the bench makes it, in one process under valgrind: a warm-up run (the
+libraries' first load, the FMU's unpacking are not a run's cost), then `--reps` counted runs,
+each split into
+  plan         plan_setpoints (the IK plan: numpy sampling + tvude_ik_run/_hold in C)
+  instantiate  PlantFMU(...) + set_input (an idle instance reset, or a new one)
+  loop         simulate (the C loop: fmi2DoStep, the core's tvude_step, the harness)
+  free         the plant's exit (fmi2Reset, kept idle)
+and, inclusive, the C functions within (fmi2DoStep, tvude_step, tvude_ik_step). "whole" is
+the sum, "shared plan" the run without its plan (runs that share one). Medians over reps.
+
+    python tools/count_cosim.py [--reps 3] [--json FILE] [--keep DIR]
+
+`--keep DIR` keeps callgrind's dumps (one a part and rep: callgrind_annotate reads them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+MARKS = Path(__file__).parent / "bench" / "cg_mark.c"
+PARTS = ("plan", "instantiate", "loop", "free")
+# C functions counted inclusively inside the parts
+FUNCTIONS = {"plan": ("tvude_ik_step", "tvude_ik_gen_ik_step_kin",
+                      "tvude_ik_gen_ik_step_rate_aux", "boxqp_solve_f", "boxqp_rate_f",
+                      "sigma_estimate"),
+             "loop": ("tvude_cosim_run", "fmi2DoStep", "tvude_step", "fmi2GetReal",
+                      "fmi2SetReal")}
+
+
+def child(reps: int, marks_lib: str) -> None:
+    """The runs, under callgrind: a dump after each part (the dump resets the counters)."""
+    from tvude.codegen.model import load_robot
+    from tvude.host.cosim import simulate
+    from tvude.host.experiments import Settings, plan_setpoints, prepare
+    from tvude.host.plant import PlantFMU
+
+    cg = ctypes.CDLL(marks_lib)
+    cg.cg_dump.argtypes = [ctypes.c_char_p]
+    robot = load_robot()
+    with tempfile.TemporaryDirectory() as tmp:
+        bench = prepare(robot, ["free"], ["tvude"],
+                        Settings(settle=0.0, duration=5.0, move_time=3.0), Path(tmp))
+        s = bench.settings
+
+        def one_run(mark) -> int:
+            mark(None)
+            sp, _ = plan_setpoints(robot, s, "free", bench.ik)
+            mark(b"plan")
+            plant = PlantFMU(bench.fmu, {"q0": sp.q[0]})
+            with plant:
+                plant.set_input("payload_attached", False)
+                mark(b"instantiate")
+                run = simulate(bench.lib, plant, "tvude", sp, bench.params.vector)
+                mark(b"loop")
+            mark(b"free")
+            return len(run.t)
+
+        one_run(lambda _: None)  # warm-up, not instrumented
+        cg.cg_start()
+        one_run(lambda _: None)  # warm-up, instrumented (nothing counted is dumped)
+        for _ in range(reps):
+            one_run(lambda what: cg.cg_zero() if what is None else cg.cg_dump(what))
+
+
+def inclusive(report: str, name: str) -> int:
+    """The inclusive instruction count of function `name` in callgrind_annotate's report."""
+    m = re.search(r"^\s*([\d,]+) \([^)]*\)\s+\S*:" + re.escape(name) + r"(?: |$)", report, re.M)
+    return int(m.group(1).replace(",", "")) if m else 0
+
+
+def total(report: str) -> int:
+    m = re.search(r"^([\d,]+) \(100\.0%\)\s+PROGRAM TOTALS", report, re.M)
+    return int(m.group(1).replace(",", "")) if m else 0
+
+
+def count(reps: int, keep: Path | None = None) -> dict:
+    from tvude.codegen.toolchain import find_compiler
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        lib = out / "cg_mark.so"
+        subprocess.run([find_compiler("callgrind's marks"), "-O2", "-shared", "-fPIC", "-o",
+                        str(lib), str(MARKS)], check=True)
+        cg = out / "cg.out"
+        cmd = ["valgrind", "--tool=callgrind", "--instr-atstart=no",
+               f"--callgrind-out-file={cg}", sys.executable, __file__, "--child", str(reps),
+               str(lib)]
+        proc = subprocess.run(cmd, capture_output=True, text=True,
+                              env={**os.environ, "PYTHONHASHSEED": "0"})
+        if proc.returncode != 0:
+            raise SystemExit(f"count_cosim: the counted run failed: "
+                             f"{proc.stderr.strip()[-400:]}")
+        dumps = sorted(out.glob("cg.out.*"), key=lambda p: int(p.suffix[1:]))
+        if len(dumps) != reps * len(PARTS):
+            raise SystemExit(f"count_cosim: {len(dumps)} callgrind dumps, "
+                             f"{reps * len(PARTS)} expected")
+        per: dict[str, list[int]] = {}
+        for i, dump in enumerate(dumps):
+            part = PARTS[i % len(PARTS)]
+            report = subprocess.run(["callgrind_annotate", "--inclusive=yes",
+                                     "--threshold=100", str(dump)], capture_output=True,
+                                    text=True, check=True).stdout
+            per.setdefault(part, []).append(total(report))
+            for name in FUNCTIONS.get(part, ()):
+                per.setdefault(f"{part}: {name}", []).append(inclusive(report, name))
+            if keep is not None:
+                keep.mkdir(parents=True, exist_ok=True)
+                shutil.copy(dump, keep / f"{i // len(PARTS)}-{part}.callgrind")
+    med = {k: statistics.median(v) for k, v in per.items()}
+    med["whole"] = sum(med[p] for p in PARTS)
+    med["shared plan"] = med["whole"] - med["plan"]
+    return {"reps": reps, "instructions": med, "per_rep": per}
+
+
+def main(argv=None) -> int:
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
+        child(int(sys.argv[2]), sys.argv[3])
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--keep", type=Path, default=None)
+    args = ap.parse_args(argv)
+    if args.reps < 1:
+        print("count_cosim: --reps must be at least 1", file=sys.stderr)
+        return 2
+    if not (shutil.which("valgrind") and shutil.which("callgrind_annotate")):
+        print("count_cosim: valgrind (callgrind) is not installed", file=sys.stderr)
+        return 1
+    got = count(args.reps, args.keep)
+    med, steps = got["instructions"], 5000
+    print(f"default bench run (default arm, TvUDE, free, 5 s at 1 kHz): instructions, "
+          f"callgrind, median of {args.reps}")
+    print(f"{'':<40}{'M instr':>10}{'per step':>10}")
+    rows = ["whole", "shared plan", *PARTS]
+    rows += [k for k in med if ":" in k]
+    for k in rows:
+        label = k if ":" not in k else "  " + k.split(": ")[1] + f" ({k.split(':')[0]})"
+        print(f"{label:<40}{med[k] / 1e6:>10.2f}{med[k] / steps:>10.0f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(got, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -242,9 +242,10 @@ class CartesianIK:
         q0 = as_vector(q0, self.n, "q0")
         t, seg = traj.grid(self.rate)
         K, n = t.size, self.n
+        # every row is written: by the C over a Cartesian segment, below over a joint one
         out = {"q_des": np.empty((K, n)), "qd_des": np.empty((K, n)),
-               "qdd_des": np.empty((K, n)), "err": np.zeros((K, 6)), "sigma": np.full(K, np.nan),
-               "status": np.zeros(K, dtype=np.uint32)}
+               "qdd_des": np.empty((K, n)), "err": np.empty((K, 6)), "sigma": np.empty(K),
+               "status": np.empty(K, dtype=np.uint32)}
         self.reset(q0)
         bounds = np.searchsorted(seg, np.arange(len(traj.segments) + 1))  # seg: sorted
         for i, s in enumerate(traj.segments):
@@ -271,6 +272,7 @@ class CartesianIK:
                 self._joint_segment(samples, i, s)
                 out["q_des"][a:b], out["qd_des"][a:b] = samples.q, samples.qd
                 out["qdd_des"][a:b] = samples.qdd
+                out["err"][a:b], out["sigma"][a:b], out["status"][a:b] = 0.0, np.nan, 0
                 nxt = s.end if b < K else samples.q[-1]
                 self.ctx.reset(nxt)
         end = traj.segments[-1].end

@@ -60,14 +60,18 @@ class IKLibrary:
         self.dll.tvude_ik_hold.restype = ctypes.c_int32
 
     @staticmethod
-    def build(robot: Robot, build_dir: str | Path | None = None) -> IKLibrary:
+    def build(robot: Robot, build_dir: str | Path | None = None, *,
+              oracles: bool = False) -> IKLibrary:
+        """The library of `robot`'s IK step; `oracles`: with the C functions the tests
+        compare the step's with (codegen.ik.render)."""
         from tvude.codegen.chain import model_hash
         from tvude.codegen.ik import NPAR, SOURCES, default_lim, render
 
-        model = model_hash(robot.chain) + default_lim(robot).tobytes().hex()
+        model = (model_hash(robot.chain) + default_lim(robot).tobytes().hex()
+                 + ("+oracles" if oracles else ""))
         if model in _LIBS:  # this process built it already: skip generating it again
             return _LIBS[model]
-        files = render(robot)
+        files = render(robot, oracles=oracles)
         key = content_key(files, IK_FLAGS)
         if key in _LIBS:
             return _LIBS[key]

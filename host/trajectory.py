@@ -290,8 +290,8 @@ class CartesianLine:
         s, sd, sdd = self.scaling(t)
         R0, p0 = self.start[:3, :3], self.start[:3, 3]
         axis = R0 @ self.phi  # the space-frame rotation axis times the angle: constant
-        T = np.zeros((t.size, 4, 4))
-        T[:, 3, 3] = 1.0
+        T = np.empty((t.size, 4, 4))  # every entry is set below (zeros cost a pass more)
+        T[:, 3, :3], T[:, 3, 3] = 0.0, 1.0
         T[:, :3, :3] = _rotations_along(R0, self.phi, s)
         # component-major (3, N): each product and sum runs along the samples, not over rows
         # of three (the same operations on the same numbers: the same bits)

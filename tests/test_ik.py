@@ -36,7 +36,7 @@ def ik(default_arm):
 
 @pytest.fixture(scope="module")
 def lib(default_arm):
-    return IKLibrary.build(default_arm)
+    return IKLibrary.build(default_arm, oracles=True)  # with the C of the unsplit functions
 
 
 def pin_fk(robot) -> PinFK:
@@ -559,6 +559,9 @@ def test_mixed_trajectory_line_hold_joint_move_line(default_arm, ik):
     ])
     plan = ik.run(traj, Q0)
     assert plan.ok and limit_violations(ik, plan) == (0, 0)
+    joint = plan.segment == 2  # the joint move's rows: no pose error, no σ, no status
+    assert joint.any() and (plan.err[joint] == 0).all() and np.isnan(plan.sigma[joint]).all()
+    assert (plan.status[joint] == 0).all() and np.isfinite(plan.sigma[~joint]).all()
     step = np.abs(np.diff(plan.q_des, axis=0)).max()
     assert step < 3.0 / RATE  # no jump anywhere, at the segment changes either
     fk = pin_fk(default_arm)

@@ -59,7 +59,7 @@ def test_step_rate_equals_the_ad_of_the_fk(arm, request):
 
 def test_generated_step_functions_equal_casadi(default_arm):
     """tvude_ik_gen_ik_step_terms / _ik_step_rate (our emitter's C) against CasADi."""
-    n, lib = default_arm.n, IKLibrary.build(default_arm)
+    n, lib = default_arm.n, IKLibrary.build(default_arm, oracles=True)
     terms, rate = build_ik_step_terms(default_arm), build_ik_step_rate(default_arm)
     cf = [getattr(lib.dll, f"tvude_ik_gen_{k}") for k in ("ik_step_terms", "ik_step_rate")]
 

@@ -46,7 +46,7 @@ def test_split_equals_the_step_terms_and_rate(arm, request):
 def test_generated_split_equals_the_generated_unsplit(default_arm):
     """The C the step runs (ik_step_kin, ik_step_rate_aux) against the C of ik_step_terms and
     ik_step_rate, bit for bit."""
-    n, lib = default_arm.n, IKLibrary.build(default_arm)
+    n, lib = default_arm.n, IKLibrary.build(default_arm, oracles=True)
     naux = build_ik_step_split(default_arm)[0].nnz_out(8)
     fn = {k: getattr(lib.dll, f"tvude_ik_gen_{k}")
           for k in ("ik_step_terms", "ik_step_rate", "ik_step_kin", "ik_step_rate_aux")}

@@ -10,7 +10,8 @@ each split into
   instantiate  PlantFMU(...) + set_input (an idle instance reset, or a new one)
   loop         simulate (the C loop: fmi2DoStep, the core's tvude_step, the harness)
   free         the plant's exit (fmi2Reset, kept idle)
-and, inclusive, the C functions within (fmi2DoStep, tvude_step, tvude_ik_step). "whole" is
+and, inclusive, the C functions within (the IK's run and hold and their parts, the plant's
+fmi2DoStep, the core's tvude_step). "whole" is
 the sum, "shared plan" the run without its plan (runs that share one). Medians over reps.
 
     python tools/count_cosim.py [--reps 3] [--json FILE] [--keep DIR]
@@ -24,7 +25,6 @@ import argparse
 import ctypes
 import json
 import os
-import re
 import shutil
 import statistics
 import subprocess
@@ -35,11 +35,9 @@ from pathlib import Path
 MARKS = Path(__file__).parent / "bench" / "cg_mark.c"
 PARTS = ("plan", "instantiate", "loop", "free")
 # C functions counted inclusively inside the parts
-FUNCTIONS = {"plan": ("tvude_ik_step", "tvude_ik_gen_ik_step_kin",
-                      "tvude_ik_gen_ik_step_rate_aux", "boxqp_solve_f", "boxqp_rate_f",
-                      "sigma_estimate"),
-             "loop": ("tvude_cosim_run", "fmi2DoStep", "tvude_step", "fmi2GetReal",
-                      "fmi2SetReal")}
+FUNCTIONS = {"plan": ("tvude_ik_run", "tvude_ik_hold", "tvude_ik_gen_ik_step_kin",
+                      "tvude_ik_gen_ik_step_rate_aux", "boxqp_solve_f", "boxqp_rate_f"),
+             "loop": ("fmi2DoStep", "tvude_step", "fmi2GetReal", "fmi2SetReal")}
 
 
 def child(reps: int, marks_lib: str) -> None:
@@ -77,15 +75,39 @@ def child(reps: int, marks_lib: str) -> None:
             one_run(lambda what: cg.cg_zero() if what is None else cg.cg_dump(what))
 
 
-def inclusive(report: str, name: str) -> int:
-    """The inclusive instruction count of function `name` in callgrind_annotate's report."""
-    m = re.search(r"^\s*([\d,]+) \([^)]*\)\s+\S*:" + re.escape(name) + r"(?: |$)", report, re.M)
-    return int(m.group(1).replace(",", "")) if m else 0
+def read_dump(path: Path) -> tuple[int, dict[str, int]]:
+    """(the dump's total, the inclusive count of every function by name), from callgrind's
+    file itself (callgrind_annotate lists only the top of the inclusive ranking): a
+    function's own cost lines plus the cost of the calls it makes (a call's line after
+    `calls=`). Recursion would count twice; the functions looked at do not recurse."""
+    names: dict[str, str] = {}
+    inc: dict[str, int] = {}
+    total, fn = 0, ""
 
+    def name(ref: str) -> str:
+        ref = ref.strip()
+        if ref.startswith("("):
+            key, _, text = ref.partition(")")
+            if text.strip():
+                names[key] = text.strip()
+            return names.get(key, key)
+        return ref
 
-def total(report: str) -> int:
-    m = re.search(r"^([\d,]+) \(100\.0%\)\s+PROGRAM TOTALS", report, re.M)
-    return int(m.group(1).replace(",", "")) if m else 0
+    for line in path.read_text(errors="replace").splitlines():
+        if line.startswith("fn="):
+            fn = name(line[3:])
+        elif line.startswith(("cfn=", "cfi=", "cfl=", "cob=", "fl=", "fi=", "fe=", "ob=")):
+            if line.startswith("cfn="):
+                name(line[4:])  # may define a name used later
+        elif line.startswith("calls="):
+            continue  # the next line is the call's cost, counted with fn's own
+        elif line.startswith(("summary:", "totals:")):
+            total = int(line.split()[1])
+        elif line[:1].isdigit() or line[:1] in "+-*":
+            parts = line.split()
+            cost = int(parts[-1]) if len(parts) > 1 else 0
+            inc[fn] = inc.get(fn, 0) + cost
+    return total, inc
 
 
 def count(reps: int, keep: Path | None = None) -> dict:
@@ -112,12 +134,10 @@ def count(reps: int, keep: Path | None = None) -> dict:
         per: dict[str, list[int]] = {}
         for i, dump in enumerate(dumps):
             part = PARTS[i % len(PARTS)]
-            report = subprocess.run(["callgrind_annotate", "--inclusive=yes",
-                                     "--threshold=100", str(dump)], capture_output=True,
-                                    text=True, check=True).stdout
-            per.setdefault(part, []).append(total(report))
+            whole, inc = read_dump(dump)
+            per.setdefault(part, []).append(whole)
             for name in FUNCTIONS.get(part, ()):
-                per.setdefault(f"{part}: {name}", []).append(inclusive(report, name))
+                per.setdefault(f"{part}: {name}", []).append(inc.get(name, 0))
             if keep is not None:
                 keep.mkdir(parents=True, exist_ok=True)
                 shutil.copy(dump, keep / f"{i // len(PARTS)}-{part}.callgrind")

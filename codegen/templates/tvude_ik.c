@@ -62,6 +62,60 @@ static tvude_real sigma_estimate(const tvude_real *J) {
     return FN(sqrt)(best);
 }
 
+/* The box QP when every bound is free at the warm start (most steps of a path): the
+ * Cholesky factor of the whole H and the solve with it, the very operations of boxqp.c's
+ * chol_free and chol_solve at F = 0..N-1, at a size known here (unrolled, no index lists). */
+static int chol_all(const tvude_real *H, tvude_real L[TVUDE_IK_N][TVUDE_IK_N]) {
+    int a, b, k;
+    for (a = 0; a < TVUDE_IK_N; a++) {
+        for (b = 0; b <= a; b++) {
+            tvude_real s = H[a * TVUDE_IK_N + b];
+            for (k = 0; k < b; k++) s -= L[a][k] * L[b][k];
+            if (a == b) {
+                if (!(s > 0)) return -1;
+                L[a][a] = FN(sqrt)(s);
+            } else {
+                L[a][b] = s / L[b][b];
+            }
+        }
+    }
+    return 0;
+}
+
+static void solve_all(tvude_real L[TVUDE_IK_N][TVUDE_IK_N], tvude_real *y) {
+    int a, k;
+    for (a = 0; a < TVUDE_IK_N; a++) {
+        for (k = 0; k < a; k++) y[a] -= L[a][k] * y[k];
+        y[a] /= L[a][a];
+    }
+    for (a = TVUDE_IK_N - 1; a >= 0; a--) {
+        for (k = a + 1; k < TVUDE_IK_N; k++) y[a] -= L[k][a] * y[k];
+        y[a] /= L[a][a];
+    }
+}
+
+/* 1 and x = the unconstrained minimum -H^-1 f when the active set is empty, every box open
+ * (lb < ub) and that minimum inside it: then it is the solution, found in boxqp_solve's first
+ * iteration by the same operations (a full step, no bound to release), the same bits. 0
+ * otherwise, x untouched: boxqp_solve_f takes over from the same warm start. */
+static int solve_unconstrained(const tvude_real *H, const tvude_real *f, const tvude_real *lb,
+                               const tvude_real *ub, const signed char *act, tvude_real *x,
+                               tvude_real L[TVUDE_IK_N][TVUDE_IK_N]) {
+    tvude_real z[TVUDE_IK_N];
+    int i, open = 1;
+    for (i = 0; i < TVUDE_IK_N; i++) open &= act[i] == BOXQP_FREE && lb[i] < ub[i];
+#ifdef TVUDE_IK_NO_SHORTCUT /* the tests build without, to compare the two */
+    open = 0;
+#endif
+    if (!open || chol_all(H, L) != 0) return 0;
+    for (i = 0; i < TVUDE_IK_N; i++) z[i] = -f[i];
+    solve_all(L, z);
+    for (i = 0; i < TVUDE_IK_N; i++)
+        if (z[i] < lb[i] || z[i] > ub[i]) return 0;
+    memcpy(x, z, sizeof z);
+    return 1;
+}
+
 void tvude_ik_init(tvude_ik_ctx *c, const tvude_real *q0) {
     int i;
     memset(c, 0, sizeof *c);
@@ -82,8 +136,16 @@ static void hold(tvude_ik_ctx *c, const tvude_real *lb, const tvude_real *ub) {
     }
 }
 
-uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real *twist,
-                       const tvude_real *accel) {
+/* the parameters and limits are usable (a run checks them once: its steps do not change
+ * them) */
+static int settings_ok(const tvude_ik_ctx *c) {
+    return finite_all(c->par, TVUDE_IK_NPAR) && not_nan(c->lim, 5 * TVUDE_IK_N) &&
+           c->par[TVUDE_IK_P_DT] > 0;
+}
+
+/* tvude_ik_step, with `settings` = settings_ok(c) */
+static uint32_t step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real *twist,
+                     const tvude_real *accel, int settings) {
     enum { N = TVUDE_IK_N };
     const tvude_real *qmin = c->lim, *qmax = c->lim + N, *vmin = c->lim + 2 * N,
                      *vmax = c->lim + 3 * N;
@@ -93,13 +155,14 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     tvude_real aux[TVUDE_IK_NAUX];  /* the rate's terms that do not depend on x */
     tvude_real pv_lo[N], pv_hi[N];    /* the position and velocity bounds alone */
     boxqp_factor fac;                 /* H_FF's factor, from the solve to the rate */
+    tvude_real L[N][N];               /* H's factor when no bound is active */
+    int open = 0;                     /* solved by solve_unconstrained */
     signed char lo_acc[N], hi_acc[N]; /* 1: bound from the acceleration limit, 2: the other */
     uint32_t status = 0;
     int i, inside = 1, it;
     memcpy(c->q_des, c->q, sizeof c->q);
-    if (!finite_all(c->q, N) || !finite_all(pose, 16) || !finite_all(twist, 6) ||
-        !finite_all(accel, 6) || !finite_all(c->par, TVUDE_IK_NPAR) ||
-        !not_nan(c->lim, 5 * N) || !(dt > 0)) {
+    if (!settings || !finite_all(c->q, N) || !finite_all(pose, 16) || !finite_all(twist, 6) ||
+        !finite_all(accel, 6)) {
         hold(c, 0, 0);
         for (i = 0; i < N; i++)
             if (!(c->q[i] - c->q[i] == 0)) c->q_des[i] = c->q[i] = ZERO;
@@ -155,7 +218,9 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
             }
         }
         memcpy(x, c->qd_des, sizeof x); /* warm start: the last solution and active set */
-        it = boxqp_solve_f(N, H, f, lb, ub, (int)c->par[TVUDE_IK_P_MAX_ITER], x, c->act, &fac);
+        open = solve_unconstrained(H, f, lb, ub, c->act, x, L);
+        it = open ? 1 : boxqp_solve_f(N, H, f, lb, ub, (int)c->par[TVUDE_IK_P_MAX_ITER], x,
+                                      c->act, &fac);
         if (it == BOXQP_MAXITER) status |= TVUDE_IK_MAXITER;
         tvude_ik_gen_ik_step_rate_aux(c->q, x, pose, twist, accel, c->par, c->lim, Js, tool,
                                       aux, r, dlb, dub);
@@ -172,8 +237,12 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
                 status |= lo_acc[i] == 1 ? TVUDE_IK_ACC_LIMIT
                         : lb[i] > vmin[i] ? TVUDE_IK_POS_LIMIT : TVUDE_IK_VEL_LIMIT;
         }
-        if (boxqp_rate_f(N, H, c->act, r, dlb, dub, y, &fac) != 0)
+        if (open) { /* boxqp_rate_f's operations with every joint free */
+            for (i = 0; i < N; i++) y[i] = -r[i];
+            solve_all(L, y);
+        } else if (boxqp_rate_f(N, H, c->act, r, dlb, dub, y, &fac) != 0) {
             status |= TVUDE_IK_BAD_OUTPUT;
+        }
         for (i = 0; i < N; i++) { /* q̇ cannot change faster than the acceleration limit */
             if (y[i] > amax[i]) y[i] = amax[i];
             if (y[i] < -amax[i]) y[i] = -amax[i];
@@ -213,6 +282,11 @@ uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real
     return status;
 }
 
+uint32_t tvude_ik_step(tvude_ik_ctx *c, const tvude_real *pose, const tvude_real *twist,
+                       const tvude_real *accel) {
+    return step(c, pose, twist, accel, settings_ok(c));
+}
+
 static void store(const tvude_ik_ctx *c, int32_t k, tvude_real *q_des, tvude_real *qd_des,
                   tvude_real *qdd_des, tvude_real *err, tvude_real *sigma) {
     memcpy(q_des + TVUDE_IK_N * k, c->q_des, sizeof c->q_des);
@@ -226,10 +300,11 @@ uint32_t tvude_ik_run(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
                       tvude_real *sigma, uint32_t *status) {
+    const int settings = settings_ok(c);
     uint32_t all = 0;
     int32_t k;
     for (k = 0; k < steps; k++) {
-        uint32_t s = tvude_ik_step(c, pose + 16 * k, twist + 6 * k, accel + 6 * k);
+        uint32_t s = step(c, pose + 16 * k, twist + 6 * k, accel + 6 * k, settings);
         store(c, k, q_des, qd_des, qdd_des, err, sigma);
         status[k] = s;
         all |= s;
@@ -241,6 +316,7 @@ int32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
                       const tvude_real *twist, const tvude_real *accel, tvude_real *q_des,
                       tvude_real *qd_des, tvude_real *qdd_des, tvude_real *err,
                       tvude_real *sigma, uint32_t *status) {
+    const int settings = settings_ok(c);
     int32_t k, j;
     for (k = 0; k < steps; k++) {
         tvude_real q[TVUDE_IK_N], qd[TVUDE_IK_N];
@@ -250,7 +326,7 @@ int32_t tvude_ik_hold(tvude_ik_ctx *c, int32_t steps, const tvude_real *pose,
         memcpy(q, c->q, sizeof q);
         memcpy(qd, c->qd_des, sizeof qd);
         memcpy(act, c->act, sizeof act);
-        s = tvude_ik_step(c, pose, twist, accel);
+        s = step(c, pose, twist, accel, settings);
         store(c, k, q_des, qd_des, qdd_des, err, sigma);
         status[k] = s;
         if (started && !memcmp(q, c->q, sizeof q) && !memcmp(qd, c->qd_des, sizeof qd) &&

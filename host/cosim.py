@@ -108,8 +108,9 @@ def simulate(lib: CoreLibrary, plant: PlantFMU, controller: str, setpoints: Setp
         vr_all=np.array(vrs, dtype=np.uint32),
         vr_tau=np.array([plant.vars[f"tau[{i + 1}]"].valueReference for i in range(n)],
                         dtype=np.uint32),
-        plant_log=np.zeros((K, len(vrs))), ctl_log=np.zeros((K, len(CTL_SIGNALS) * n)),
-        tau_log=np.zeros((K, n)), status=np.zeros(K, dtype=np.uint32),
+        # every row is written by either loop (a run that stops early raises): no zeros
+        plant_log=np.empty((K, len(vrs))), ctl_log=np.empty((K, len(CTL_SIGNALS) * n)),
+        tau_log=np.empty((K, n)), status=np.empty(K, dtype=np.uint32),
         sp=tuple(np.ascontiguousarray(a, dtype=float)
                  for a in (setpoints.q, setpoints.qd, setpoints.qdd)),
         T=T, n=n)

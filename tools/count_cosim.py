@@ -10,9 +10,11 @@ each split into
   instantiate  PlantFMU(...) + set_input (an idle instance reset, or a new one)
   loop         simulate (the C loop: fmi2DoStep, the core's tvude_step, the harness)
   free         the plant's exit (fmi2Reset, kept idle)
-and, inclusive, the C functions within (the IK's run and hold and their parts, the plant's
-fmi2DoStep, the core's tvude_step). "whole" is
-the sum, "shared plan" the run without its plan (runs that share one). Medians over reps.
+and within them, inclusively, the C: the IK's library (every call into it), its generated
+functions and box QP; the plant FMU's library (its fmi2 calls), fmi2DoStep; the core's
+tvude_step; and the rest of each part (numpy, Python, the C loop's own work). "whole" is the
+sum of the parts, "shared plan" the run without its plan (runs that share one). Medians over
+reps. The counts vary by ≈ 0.1 % between reps (Python's allocator), the C's not at all.
 
     python tools/count_cosim.py [--reps 3] [--json FILE] [--keep DIR]
 
@@ -34,10 +36,21 @@ from pathlib import Path
 
 MARKS = Path(__file__).parent / "bench" / "cg_mark.c"
 PARTS = ("plan", "instantiate", "loop", "free")
-# C functions counted inclusively inside the parts
-FUNCTIONS = {"plan": ("tvude_ik_run", "tvude_ik_hold", "tvude_ik_gen_ik_step_kin",
-                      "tvude_ik_gen_ik_step_rate_aux", "boxqp_solve_f", "boxqp_rate_f"),
-             "loop": ("fmi2DoStep", "tvude_step", "fmi2GetReal", "fmi2SetReal")}
+# inside the parts, inclusively: a C function by name, or a shared object (every call into
+# it from outside it)
+FUNCTIONS = {
+    "plan": {"the IK's C (libik.so)": ("libik.so",),
+             "ik_step_kin": ("tvude_ik_gen_ik_step_kin",),
+             "ik_step_rate_aux": ("tvude_ik_gen_ik_step_rate_aux",),
+             "boxqp_solve_f + boxqp_rate_f": ("boxqp_solve_f", "boxqp_rate_f")},
+    "loop": {"the plant FMU (its fmi2 calls)": ("tvude_plant.so",),
+             "fmi2DoStep": ("fmi2DoStep",),
+             "the core (tvude_step)": ("libcore.so",)},
+}
+# what is left of a part once its C is taken out
+REST = {"plan": ("numpy + Python", ("the IK's C (libik.so)",)),
+        "loop": ("harness: the C loop, numpy, Python", ("the plant FMU (its fmi2 calls)",
+                                                       "the core (tvude_step)"))}
 
 
 def child(reps: int, marks_lib: str) -> None:
@@ -75,39 +88,53 @@ def child(reps: int, marks_lib: str) -> None:
             one_run(lambda what: cg.cg_zero() if what is None else cg.cg_dump(what))
 
 
-def read_dump(path: Path) -> tuple[int, dict[str, int]]:
-    """(the dump's total, the inclusive count of every function by name), from callgrind's
-    file itself (callgrind_annotate lists only the top of the inclusive ranking): a
-    function's own cost lines plus the cost of the calls it makes (a call's line after
-    `calls=`). Recursion would count twice; the functions looked at do not recurse."""
-    names: dict[str, str] = {}
+def read_dump(path: Path) -> tuple[int, dict[str, int], dict[str, int]]:
+    """(the dump's total, the inclusive count of every function by name, the count of the
+    calls into each shared object from outside it, by file name), from callgrind's file
+    itself (callgrind_annotate lists only the top of the inclusive ranking, and names some
+    functions by address): a function's own cost lines plus the cost of the calls it makes
+    (the line after `calls=`). Recursion would count twice; the functions looked at do not
+    recurse."""
+    tables: dict[str, dict[str, str]] = {"fn": {}, "ob": {}, "fl": {}}
+    kind = {"fn": "fn", "cfn": "fn", "ob": "ob", "cob": "ob", "fl": "fl", "fi": "fl",
+            "fe": "fl", "cfi": "fl", "cfl": "fl"}
     inc: dict[str, int] = {}
-    total, fn = 0, ""
+    into: dict[str, int] = {}
+    total, fn, ob, cob, call = 0, "", "", "", False
 
-    def name(ref: str) -> str:
+    def name(table: dict[str, str], ref: str) -> str:
         ref = ref.strip()
         if ref.startswith("("):
             key, _, text = ref.partition(")")
             if text.strip():
-                names[key] = text.strip()
-            return names.get(key, key)
+                table[key] = text.strip()
+            return table.get(key, key)
         return ref
 
     for line in path.read_text(errors="replace").splitlines():
-        if line.startswith("fn="):
-            fn = name(line[3:])
-        elif line.startswith(("cfn=", "cfi=", "cfl=", "cob=", "fl=", "fi=", "fe=", "ob=")):
-            if line.startswith("cfn="):
-                name(line[4:])  # may define a name used later
+        key, eq, rest = line.partition("=")
+        if eq and key in kind:
+            value = name(tables[kind[key]], rest)
+            if key == "fn":
+                fn, cob = value, ob
+            elif key == "ob":
+                ob = cob = value
+            elif key == "cob":
+                cob = value
         elif line.startswith("calls="):
-            continue  # the next line is the call's cost, counted with fn's own
-        elif line.startswith(("summary:", "totals:")):
-            total = int(line.split()[1])
+            call = True  # the next cost line is the call's (counted with fn's own too)
+        elif line.startswith("summary:"):  # the dump's count ("totals:" adds the calls
+            total = int(line.split()[1])     # still running at the dump once more)
         elif line[:1].isdigit() or line[:1] in "+-*":
             parts = line.split()
             cost = int(parts[-1]) if len(parts) > 1 else 0
             inc[fn] = inc.get(fn, 0) + cost
-    return total, inc
+            if call and cob != ob:
+                target = Path(cob).name
+                into[target] = into.get(target, 0) + cost
+            if call:
+                call, cob = False, ob
+    return total, inc, into
 
 
 def count(reps: int, keep: Path | None = None) -> dict:
@@ -134,13 +161,18 @@ def count(reps: int, keep: Path | None = None) -> dict:
         per: dict[str, list[int]] = {}
         for i, dump in enumerate(dumps):
             part = PARTS[i % len(PARTS)]
-            whole, inc = read_dump(dump)
+            whole, inc, into = read_dump(dump)
             per.setdefault(part, []).append(whole)
-            for name in FUNCTIONS.get(part, ()):
-                per.setdefault(f"{part}: {name}", []).append(inc.get(name, 0))
+            for label, names in FUNCTIONS.get(part, {}).items():
+                got = sum(into.get(n, 0) if n.endswith(".so") else inc.get(n, 0)
+                          for n in names)
+                per.setdefault(f"{part}: {label}", []).append(got)
             if keep is not None:
                 keep.mkdir(parents=True, exist_ok=True)
                 shutil.copy(dump, keep / f"{i // len(PARTS)}-{part}.callgrind")
+    for part, (label, minus) in REST.items():
+        per[f"{part}: {label}"] = [whole - sum(per[f"{part}: {m}"][i] for m in minus)
+                                   for i, whole in enumerate(per[part])]
     med = {k: statistics.median(v) for k, v in per.items()}
     med["whole"] = sum(med[p] for p in PARTS)
     med["shared plan"] = med["whole"] - med["plan"]
@@ -166,12 +198,12 @@ def main(argv=None) -> int:
     med, steps = got["instructions"], 5000
     print(f"default bench run (default arm, TvUDE, free, 5 s at 1 kHz): instructions, "
           f"callgrind, median of {args.reps}")
-    print(f"{'':<40}{'M instr':>10}{'per step':>10}")
-    rows = ["whole", "shared plan", *PARTS]
-    rows += [k for k in med if ":" in k]
-    for k in rows:
-        label = k if ":" not in k else "  " + k.split(": ")[1] + f" ({k.split(':')[0]})"
-        print(f"{label:<40}{med[k] / 1e6:>10.2f}{med[k] / steps:>10.0f}")
+    print(f"{'':<46}{'M instr':>10}{'per step':>10}")
+    for k in ("whole", "shared plan", *PARTS):
+        print(f"{k:<46}{med[k] / 1e6:>10.2f}{med[k] / steps:>10.0f}")
+        for sub in (x for x in med if x.startswith(k + ": ")):
+            print(f"{'  ' + sub.split(': ', 1)[1]:<46}{med[sub] / 1e6:>10.2f}"
+                  f"{med[sub] / steps:>10.0f}")
     if args.json:
         Path(args.json).write_text(json.dumps(got, indent=2) + "\n")
     return 0

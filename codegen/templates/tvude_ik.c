@@ -35,7 +35,9 @@ static int not_nan(const tvude_real *v, int m) {
 static tvude_real sigma_estimate(const tvude_real *J) {
     tvude_real A[TVUDE_IK_GRAM][TVUDE_IK_GRAM], best = 0;
     int a, b, k, m = TVUDE_IK_GRAM;
+#pragma GCC unroll 12
     for (a = 0; a < m; a++) {
+#pragma GCC unroll 12
         for (b = 0; b <= a; b++) {
             tvude_real s = 0;
 #if TVUDE_IK_N >= 6
@@ -46,9 +48,12 @@ static tvude_real sigma_estimate(const tvude_real *J) {
             A[a][b] = s;
         }
     }
+#pragma GCC unroll 12
     for (a = 0; a < m; a++) {
+#pragma GCC unroll 12
         for (b = 0; b <= a; b++) {
             tvude_real s = A[a][b];
+#pragma GCC unroll 12
             for (k = 0; k < b; k++) s -= A[a][k] * A[b][k];
             if (a == b) {
                 if (!(s > 0)) return 0;
@@ -67,9 +72,12 @@ static tvude_real sigma_estimate(const tvude_real *J) {
  * chol_free and chol_solve at F = 0..N-1, at a size known here (unrolled, no index lists). */
 static int chol_all(const tvude_real *H, tvude_real L[TVUDE_IK_N][TVUDE_IK_N]) {
     int a, b, k;
+#pragma GCC unroll 12 /* whole: the size is known here (GCC's pragma; C99 lets others ignore it) */
     for (a = 0; a < TVUDE_IK_N; a++) {
+#pragma GCC unroll 12
         for (b = 0; b <= a; b++) {
             tvude_real s = H[a * TVUDE_IK_N + b];
+#pragma GCC unroll 12
             for (k = 0; k < b; k++) s -= L[a][k] * L[b][k];
             if (a == b) {
                 if (!(s > 0)) return -1;

@@ -26,6 +26,11 @@ Generated functions (all inputs and outputs flat vectors):
   readouts(q, qd, att, B, Bp, arm) -> (T, U, pose)
       kinetic and potential energy of the true arm, the tip pose (position, rotation row by
       row): evaluated by the FMU only when one of them is read (a run logs d, not these).
+  ldl(M) -> (L, D), ldl_solve(L, D, rhs) -> x
+      M = L D Lᵀ (unit lower L, strictly lower part row by row; no pivoting: M is positive
+      definite) and the two triangular solves, straight-line for the full n × n; the model
+      file gives them the free joints' block in the leading rows, padded with the identity
+      (which leaves every operation on the block as it was and gives exact zeros elsewhere).
 """
 
 from __future__ import annotations
@@ -76,8 +81,50 @@ class PlantFunctions:
     terms_free: ca.Function
     disturbance: ca.Function
     readouts: ca.Function
+    ldl: ca.Function
+    ldl_solve: ca.Function
 
 
+def ldl_functions(n: int) -> tuple[ca.Function, ca.Function]:
+    """(ldl, ldl_solve) of the module docstring: the operations, in their order, of the
+    loops they replace (d -= L_bc L_bc D_c; s -= L_ac L_bc D_c; L_ab = s / d; then
+    y_a = r_a - Σ L_ac y_c, x_a = y_a / D_a - Σ_{c>a} L_ca x_c), so the bits are theirs."""
+    M = ca.SX.sym("M", n * n)  # row-major; only the lower triangle is read
+    L = [[None] * n for _ in range(n)]
+    D = [None] * n
+    for b in range(n):
+        d = M[b * n + b]
+        for c in range(b):
+            d = d - L[b][c] * L[b][c] * D[c]
+        D[b] = d
+        for a in range(b + 1, n):
+            s = M[a * n + b]
+            for c in range(b):
+                s = s - L[a][c] * L[b][c] * D[c]
+            L[a][b] = s / d
+    strict = [L[a][c] for a in range(n) for c in range(a)]
+    Ls, Ds, r = ca.SX.sym("L", len(strict)), ca.SX.sym("D", n), ca.SX.sym("rhs", n)
+    ldl = ca.Function("ldl", [M], [ca.vertcat(*strict), ca.vertcat(*D)], ["M"], ["L", "D"],
+                      {"cse": True})
+    Lsym = {}
+    for a in range(n):
+        for c in range(a):
+            Lsym[a, c] = Ls[len(Lsym)]
+    y = [None] * n
+    for a in range(n):
+        s = r[a]
+        for c in range(a):
+            s = s - Lsym[a, c] * y[c]
+        y[a] = s
+    x = [None] * n
+    for a in reversed(range(n)):
+        s = y[a] / Ds[a]
+        for c in range(a + 1, n):
+            s = s - Lsym[c, a] * x[c]
+        x[a] = s
+    solve = ca.Function("ldl_solve", [Ls, Ds, r], [ca.vertcat(*x)], ["L", "D", "rhs"], ["x"],
+                        {"cse": True})
+    return ldl, solve
 def build_plant(robot: Robot) -> PlantFunctions:
     chain: Chain = robot.chain
     n = robot.n
@@ -134,7 +181,7 @@ def build_plant(robot: Robot) -> PlantFunctions:
                        ["d"], opts)
     read_fn = ca.Function("readouts", [q, qd, att, Bs, Bps, arms], [T, U, pose_flat],
                           ["q", "qd", "att", "B", "Bp", "arm"], ["T", "U", "pose"], opts)
-    return PlantFunctions(bodies_fn, terms_fn, free_fn, d_fn, read_fn)
+    return PlantFunctions(bodies_fn, terms_fn, free_fn, d_fn, read_fn, *ldl_functions(n))
 
 
 # -- the plant's parameters ------------------------------------------------------------------

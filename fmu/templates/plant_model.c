@@ -36,8 +36,9 @@ typedef struct {
     double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
     double att, wrench[6], fric[4 * N]; /* the inputs they were evaluated with */
     int wrench_on;
-    /* the LDL^T factors of the free joints' block of M, for the stuck set `lock` */
-    double L[N][N], D[N], lock[N];
+    /* the LDL^T factors of the free joints' block of M, for the stuck set `lock`: that block
+     * in the leading rows, padded with the identity (plant_gen_ldl) */
+    double L[N * (N - 1) / 2 + 1], D[N], lock[N];
     int idx[N], nf, factored;
 } Terms;
 
@@ -173,49 +174,51 @@ static Terms *terms_here(ModelData *m) {
 }
 
 /* the free joints' block of M factorised as L D L^T (symmetric positive definite: no
- * pivoting), once per state and set of stuck joints */
+ * pivoting), once per state and set of stuck joints. The generated factorisation is for the
+ * full N x N: with joints stuck, the free block goes into the leading rows, the rest is the
+ * identity, which changes no operation on the block (the padding's factors are exact zeros
+ * and ones). */
 static void factorise(const ModelData *m, Terms *t) {
-    int a, b, c;
+    double block[N * N];
+    int a, b;
     if (t->factored && memcmp(t->lock, m->lock, sizeof t->lock) == 0) return;
     memcpy(t->lock, m->lock, sizeof t->lock);
     t->nf = 0;
     for (a = 0; a < N; ++a) {
         if (m->lock[a] == 0) t->idx[t->nf++] = a;
     }
-    for (b = 0; b < t->nf; ++b) {
-        double d = t->M[t->idx[b] * N + t->idx[b]];
-        for (c = 0; c < b; ++c) d -= t->L[b][c] * t->L[b][c] * t->D[c];
-        t->D[b] = d;
-        for (a = b + 1; a < t->nf; ++a) {
-            double s = t->M[t->idx[a] * N + t->idx[b]];
-            for (c = 0; c < b; ++c) s -= t->L[a][c] * t->L[b][c] * t->D[c];
-            t->L[a][b] = s / d;
+    t->factored = 1;
+    if (t->nf == N) {
+        plant_gen_ldl(t->M, t->L, t->D);
+        return;
+    }
+    if (t->nf == 0) return;
+    for (a = 0; a < N; ++a) {
+        for (b = 0; b <= a; ++b) { /* the lower triangle is all ldl reads */
+            block[a * N + b] = a < t->nf ? t->M[t->idx[a] * N + t->idx[b]] : (a == b);
         }
     }
-    t->factored = 1;
+    plant_gen_ldl(block, t->L, t->D);
 }
 
 /* q'' of M q'' = tau + J_s^T F + f - C q' - g with the joints in `lock` held (q''_i = 0), and
  * `hold` (if not NULL) the torque holding them takes. f_i = -dir_i slide_i - viscous_i on the
  * free joints. */
 static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
-    double rhs[N], y[N];
+    double rhs[N], r[N], x[N];
     int a, c;
     factorise(m, t);
     for (a = 0; a < N; ++a) {
         rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
         if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
-        qdd[a] = 0;
     }
-    for (a = 0; a < t->nf; ++a) {
-        double s = rhs[t->idx[a]];
-        for (c = 0; c < a; ++c) s -= t->L[a][c] * y[c];
-        y[a] = s;
-    }
-    for (a = t->nf - 1; a >= 0; --a) {
-        double s = y[a] / t->D[a];
-        for (c = a + 1; c < t->nf; ++c) s -= t->L[c][a] * qdd[t->idx[c]];
-        qdd[t->idx[a]] = s;
+    if (t->nf == N) {
+        plant_gen_ldl_solve(t->L, t->D, rhs, qdd);
+    } else {
+        for (a = 0; a < N; ++a) r[a] = a < t->nf ? rhs[t->idx[a]] : 0;
+        if (t->nf > 0) plant_gen_ldl_solve(t->L, t->D, r, x);
+        for (a = 0; a < N; ++a) qdd[a] = 0;
+        for (a = 0; a < t->nf; ++a) qdd[t->idx[a]] = x[a];
     }
     if (hold == NULL) return;
     for (a = 0; a < N; ++a) {

@@ -37,7 +37,6 @@
 typedef struct {
     double M[N * N], bias[N], tau_ext[N];
     double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
-    double att, wrench[6], fric[4 * N]; /* the inputs they were evaluated with */
     int wrench_on;
     /* the LDL^T factors of the free joints' block of M, for the stuck set `lock`: that block
      * in the leading rows, padded with the identity (plant_gen_ldl) */
@@ -51,7 +50,8 @@ struct ModelData {
     int32_t b[MODEL_NB];
     double B[10 * N], Bp[10], arm[N], fric[4 * N];
     double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
-    Terms here; /* the terms at (q, qd), while `here_valid` */
+    Terms here; /* the terms at (q, qd) and the inputs they depend on, while `here_valid`
+                 * (a new state or a change of the wrench, payload or friction clears it) */
     int here_valid;
     int readouts_valid; /* the energies and the tip pose are those of (q, qd, att) */
     int32_t real_inputs[MODEL_NR], n_real_inputs;
@@ -197,12 +197,9 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
     int k;
     t->wrench_on = 0;
     for (k = 0; k < 6; ++k) {
-        t->wrench[k] = m->wrench[k];
         if (m->wrench[k] != 0) t->wrench_on = 1;
     }
-    t->att = m->att;
     t->factored = 0;
-    memcpy(t->fric, m->fric, sizeof t->fric);
     if (t->wrench_on) {
         plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
                         t->tau_ext);
@@ -212,21 +209,19 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
     }
     for (k = 0; k < N; ++k) {
         const double x = qd[k] / m->fric[2 * N + k];
-        t->slide[k] = m->fric[k] + m->fric[N + k] * exp(-(x * x));
+        /* e^{-0} = 1 exactly: a joint at rest (every stuck one) needs no exp */
+        t->slide[k] = m->fric[k] + (x == 0 ? m->fric[N + k] : m->fric[N + k] * exp(-(x * x)));
         t->viscous[k] = m->fric[3 * N + k] * qd[k];
     }
 }
 
-/* the terms at the current state: those evaluated there, if the inputs they depend on are
- * still the same */
+/* the terms at the current state: those evaluated there, if still valid */
 static Terms *terms_here(ModelData *m) {
-    Terms *t = &m->here;
-    if (!m->here_valid || t->att != m->att || memcmp(t->wrench, m->wrench, sizeof t->wrench) ||
-        memcmp(t->fric, m->fric, sizeof t->fric)) {
+    if (!m->here_valid) {
         evaluate_terms(m, m->q, m->qd, &m->here);
         m->here_valid = 1;
     }
-    return t;
+    return &m->here;
 }
 
 /* the free joints' block of M factorised as L D L^T (symmetric positive definite: no
@@ -237,11 +232,15 @@ static Terms *terms_here(ModelData *m) {
 static void factorise(const ModelData *m, Terms *t) {
     double block[N * N];
     int a, b;
-    if (t->factored && memcmp(t->lock, m->lock, sizeof t->lock) == 0) return;
-    memcpy(t->lock, m->lock, sizeof t->lock);
+    if (t->factored) {
+        for (a = 0; a < N && t->lock[a] == m->lock[a]; ++a) continue;
+        if (a == N) return;
+    }
     t->nf = 0;
     for (a = 0; a < N; ++a) {
-        if (m->lock[a] == 0) t->idx[t->nf++] = a;
+        t->lock[a] = m->lock[a];
+        t->idx[t->nf] = a;
+        t->nf += m->lock[a] == 0;
     }
     t->factored = 1;
     if (t->nf == N) {
@@ -264,13 +263,17 @@ static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
     double rhs[N], r[N], x[N];
     int a, c;
     factorise(m, t);
-    for (a = 0; a < N; ++a) {
-        rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
-        if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
-    }
-    if (t->nf == N) {
+    if (t->nf == N) { /* none stuck: no tests */
+        for (a = 0; a < N; ++a) {
+            rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
+            rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
+        }
         plant_gen_ldl_solve(t->L, t->D, rhs, qdd);
     } else {
+        for (a = 0; a < N; ++a) {
+            rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
+            if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
+        }
         for (a = 0; a < N; ++a) r[a] = a < t->nf ? rhs[t->idx[a]] : 0;
         if (t->nf > 0) plant_gen_ldl_solve(t->L, t->D, r, x);
         for (a = 0; a < N; ++a) qdd[a] = 0;
@@ -455,19 +458,28 @@ static void outputs(ModelData *m) {
     }
 }
 
+/* the inputs of a step; the terms at the state are out of date if the wrench, the payload
+ * or the friction (a brake) changed (bit for bit: what the terms were evaluated with) */
 static void read_inputs(ModelData *m) {
+    double wrench[6], att, coulomb[N];
     int k;
     for (k = 0; k < N; ++k) {
         const double lim = m->r[R_TAU_MAX + k], t = m->r[R_TAU + k];
         m->tau[k] = t > lim ? lim : (t < -lim ? -lim : t);
     }
-    for (k = 0; k < 6; ++k) m->wrench[k] = m->r[R_WRENCH + k];
-    m->att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
+    for (k = 0; k < 6; ++k) wrench[k] = m->r[R_WRENCH + k];
+    att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
     for (k = 0; k < N; ++k) { /* a brake is Coulomb friction: it slips, then holds */
         const double joint = m->b[B_FRICTION] ? m->r[R_COULOMB + k] : 0;
-        m->fric[k] = joint + (m->b[B_BRAKE + k] ? m->r[R_BRAKE_TORQUE + k] : 0);
+        coulomb[k] = joint + (m->b[B_BRAKE + k] ? m->r[R_BRAKE_TORQUE + k] : 0);
         if (m->b[B_BRAKE + k] && m->qd[k] == 0) m->lock[k] = 1; /* at rest: held at once */
     }
+    if (memcmp(wrench, m->wrench, sizeof wrench) || memcmp(&att, &m->att, sizeof att) ||
+        memcmp(coulomb, m->fric, sizeof coulomb))
+        m->here_valid = 0;
+    memcpy(m->wrench, wrench, sizeof wrench);
+    m->att = att;
+    memcpy(m->fric, coulomb, sizeof coulomb);
 }
 
 /* stick-slip logic runs with friction on, or any brake engaged */

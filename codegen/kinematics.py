@@ -10,15 +10,31 @@ that both agree.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 
 from .chain import Chain
-from .spatial import Transform, cross, rotation_about
+from .spatial import Transform, cross, rotation_about, rotation_cos_sin
 
 
-def joint_transforms(chain: Chain, q: ca.SX) -> list[Transform]:
+@dataclass(frozen=True)
+class JointAngles:
+    """The joint angles given by their cosines and sines: every function of q here accepts it
+    in place of q, so that several generated functions of one state share one evaluation of
+    the trigonometry (the plant FMU's terms and d, docs/plant.md)."""
+
+    c: ca.SX
+    s: ca.SX
+
+
+def joint_transforms(chain: Chain, q: ca.SX | JointAngles) -> list[Transform]:
     """T_{i-1,i}(q) = X_i e^{[A_i] q_i}: pose of joint frame i in joint frame i-1."""
-    return [Transform(ca.mtimes(ca.DM(X[:3, :3]), rotation_about(a, q[i])), ca.DM(X[:3, 3]))
+    def rotation(i, a):
+        if isinstance(q, JointAngles):
+            return rotation_cos_sin(a, q.c[i], q.s[i])
+        return rotation_about(a, q[i])
+    return [Transform(ca.mtimes(ca.DM(X[:3, :3]), rotation(i, a)), ca.DM(X[:3, 3]))
             for i, (X, a) in enumerate(zip(chain.X, chain.axes, strict=True))]
 
 

@@ -26,7 +26,11 @@ def cross(a, b) -> ca.SX:
 
 def rotation_about(axis: np.ndarray, q: ca.SX) -> ca.SX:
     """R = e^{[a] q} (Rodrigues), written out for coordinate axes so no operation is wasted."""
-    c, s = ca.cos(q), ca.sin(q)
+    return rotation_cos_sin(axis, ca.cos(q), ca.sin(q))
+
+
+def rotation_cos_sin(axis: np.ndarray, c, s) -> ca.SX:
+    """`rotation_about` from the angle's cosine and sine."""
     for k in range(3):
         for sign in (1.0, -1.0):
             if np.array_equal(axis, sign * np.eye(3)[k]):

@@ -14,13 +14,15 @@ Generated functions (all inputs and outputs flat vectors):
   terms(q, qd, att, wrench, B, Bp, arm) -> (M, bias, tau_ext)
       the rigid-body terms of M(q) q̈ = τ + J_sᵀ F + f − C q̇ − g at one state: M (full,
       row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies, J_sᵀ F the tip wrench's
-      joint torques; `terms_free(q, qd, att, B, Bp, arm) -> (M, bias)` the same without a
-      wrench (the FMU picks it while the wrench is zero: J_sᵀ·0 is exactly 0). The torque,
+      joint torques; `terms_free(c, s, qd, att, B, Bp, arm) -> (M, bias)` the same without a
+      wrench (the FMU picks it while the wrench is zero: J_sᵀ·0 is exactly 0), from the
+      cosines and sines of the joint angles, `angles(q) -> (c, s)`, which `disturbance` shares
+      at the same state (the joints neither reads get 1 and 0, uncomputed). The torque,
       friction and the stick–slip masking are not in them: the model file
       (`templates/plant_model.c`) solves the masked system for each torque and set of stuck
       joints by an LDLᵀ factorisation of the free joints' block (positive definite, no
       pivoting), so one evaluation serves every solve at that state (docs/plant.md).
-  disturbance(q, qd, qdd, tau) -> d
+  disturbance(c, s, qd, qdd, tau) -> d
       the true lumped disturbance of eq. (5) with respect to the *nominal* model,
       d = M̂ q̈ + Ĉ q̇ + ĝ − τ: exactly what the UDE estimates (eq. 8, Ṗ + H = τ + d).
   readouts(q, qd, att, B, Bp, arm) -> (T, U, pose)
@@ -42,7 +44,7 @@ import numpy as np
 from tvude.codegen.chain import Chain
 from tvude.codegen.crba import crba
 from tvude.codegen.energy import potential_energy
-from tvude.codegen.kinematics import fk, jacobian_space
+from tvude.codegen.kinematics import JointAngles, fk, jacobian_space
 from tvude.codegen.model import Robot
 from tvude.codegen.momentum import momentum_terms
 from tvude.codegen.rnea import rnea
@@ -77,6 +79,7 @@ def _perturbed(body: Inertia, scale_m, scale_I, shift) -> Inertia:
 @dataclass(frozen=True)
 class PlantFunctions:
     bodies: ca.Function
+    angles: ca.Function
     terms: ca.Function
     terms_free: ca.Function
     disturbance: ca.Function
@@ -165,9 +168,14 @@ def build_plant(robot: Robot) -> PlantFunctions:
     names = ["q", "qd", "att", "wrench", "B", "Bp", "arm"]
     terms_fn = ca.Function("terms", [q, qd, att, wrench, Bs, Bps, arms], [M, bias, tau_ext],
                            names, ["M", "bias", "tau_ext"], opts)
-    names.remove("wrench")
-    free_fn = ca.Function("terms_free", [q, qd, att, Bs, Bps, arms], [M, bias], names,
-                          ["M", "bias"], opts)
+    # -- the same without the wrench, and d, from the joint angles' cosines and sines --------
+    cs, sn = ca.SX.sym("c", n), ca.SX.sym("s", n)
+    angles = JointAngles(cs, sn)
+    M_cs = ca.reshape(crba(chain, angles, bodies=bodies, armature=arms).T, n * n, 1)
+    bias_cs = rnea(chain, angles, qd, ca.SX.zeros(n), bodies=bodies, armature=arms)
+    names = ["c", "s", "qd", "att", "B", "Bp", "arm"]
+    free_fn = ca.Function("terms_free", [cs, sn, qd, att, Bs, Bps, arms], [M_cs, bias_cs],
+                          names, ["M", "bias"], opts)
 
     # -- outputs ---------------------------------------------------------------------------
     qdd_in, tau = ca.SX.sym("qdd", n), ca.SX.sym("tau", n)
@@ -176,12 +184,20 @@ def build_plant(robot: Robot) -> PlantFunctions:
     U = potential_energy(chain, q, bodies=bodies)
     pose = fk(chain, q)
     pose_flat = ca.vertcat(pose[:3, 3], ca.reshape(pose[:3, :3].T, 9, 1))  # R row by row
-    d = rnea(chain, q, qd, qdd_in) - tau  # nominal model: eq. (5) as the UDE sees it
-    d_fn = ca.Function("disturbance", [q, qd, qdd_in, tau], [d], ["q", "qd", "qdd", "tau"],
-                       ["d"], opts)
+    d = rnea(chain, angles, qd, qdd_in) - tau  # nominal model: eq. (5) as the UDE sees it
+    d_fn = ca.Function("disturbance", [cs, sn, qd, qdd_in, tau], [d],
+                       ["c", "s", "qd", "qdd", "tau"], ["d"], opts)
+    used = [i for i in range(n) if any(ca.depends_on(e, ca.vertcat(cs[i], sn[i]))
+                                       for e in (M_cs, bias_cs, d))]
+    angles_fn = ca.Function("angles", [q], [ca.vertcat(*(ca.cos(q[i]) if i in used else 1
+                                                         for i in range(n))),
+                                            ca.vertcat(*(ca.sin(q[i]) if i in used else 0
+                                                         for i in range(n)))],
+                            ["q"], ["c", "s"], opts)
     read_fn = ca.Function("readouts", [q, qd, att, Bs, Bps, arms], [T, U, pose_flat],
                           ["q", "qd", "att", "B", "Bp", "arm"], ["T", "U", "pose"], opts)
-    return PlantFunctions(bodies_fn, terms_fn, free_fn, d_fn, read_fn, *ldl_functions(n))
+    return PlantFunctions(bodies_fn, angles_fn, terms_fn, free_fn, d_fn, read_fn,
+                          *ldl_functions(n))
 
 
 # -- the plant's parameters ------------------------------------------------------------------

@@ -36,6 +36,7 @@
 /* the rigid-body terms at one state, and the friction's state-dependent parts there */
 typedef struct {
     double M[N * N], bias[N], tau_ext[N];
+    double c[N], s[N]; /* cos and sin of the joint angles (plant_gen_angles) */
     double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
     int wrench_on;
     /* the LDL^T factors of the free joints' block of M, for the stuck set `lock`: that block
@@ -200,11 +201,12 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
         if (m->wrench[k] != 0) t->wrench_on = 1;
     }
     t->factored = 0;
+    plant_gen_angles(q, t->c, t->s);
     if (t->wrench_on) {
         plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
                         t->tau_ext);
     } else { /* J_s^T 0 = 0 exactly: the cheaper function */
-        plant_gen_terms_free(q, qd, &m->att, m->B, m->Bp, m->arm, t->M, t->bias);
+        plant_gen_terms_free(t->c, t->s, qd, &m->att, m->B, m->Bp, m->arm, t->M, t->bias);
         memset(t->tau_ext, 0, sizeof t->tau_ext);
     }
     for (k = 0; k < N; ++k) {
@@ -446,8 +448,9 @@ void model_prepare_reals(ModelData *m, const uint32_t *vr, size_t n) {
 static void outputs(ModelData *m) {
     double d[N];
     int k;
-    solve(m, terms_here(m), m->qdd, NULL);
-    plant_gen_disturbance(m->q, m->qd, m->qdd, m->tau, d);
+    Terms *t = terms_here(m);
+    solve(m, t, m->qdd, NULL);
+    plant_gen_disturbance(t->c, t->s, m->qd, m->qdd, m->tau, d);
     m->readouts_valid = 0;
     for (k = 0; k < N; ++k) {
         m->r[R_Q + k] = m->q[k];

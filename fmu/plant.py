@@ -11,13 +11,15 @@ Generated functions (all inputs and outputs flat vectors):
       B: the 10 inertial parameters (m, m·c, I about the joint-frame origin) of each perturbed
       body; Bp: the payload's, at the last joint frame; arm: the armature. Evaluated once,
       when the parameters are fixed.
-  terms(q, qd, att, wrench, B, Bp, arm) -> (M, bias, tau_ext)
+  terms(q, qd, wrench, Bt, arm) -> (M, bias, tau_ext)
       the rigid-body terms of M(q) q̈ = τ + J_sᵀ F + f − C q̇ − g at one state: M (full,
-      row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies, J_sᵀ F the tip wrench's
-      joint torques; `terms_free(c, s, qd, att, B, Bp, arm) -> (M, bias)` the same without a
-      wrench (the FMU picks it while the wrench is zero: J_sᵀ·0 is exactly 0), from the
-      cosines and sines of the joint angles, `angles(q) -> (c, s)`, which `disturbance` shares
-      at the same state (the joints neither reads get 1 and 0, uncomputed). The torque,
+      row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies Bt (B with the payload
+      added to the last while attached: the model file adds it), J_sᵀ F the tip wrench's
+      joint torques; `mass(c, s, Bt, arm) -> M` and `bias(c, s, qd, Bt, arm) -> bias` the
+      same without a wrench (the FMU picks them while the wrench is zero: J_sᵀ·0 is exactly
+      0), from the cosines and sines of the joint angles, `angles(q) -> (c, s)`, which
+      `disturbance` shares at the same state (the joints none of them reads get 1 and 0,
+      uncomputed). The torque,
       friction and the stick–slip masking are not in them: the model file
       (`templates/plant_model.c`) solves the masked system for each torque and set of stuck
       joints by an LDLᵀ factorisation of the free joints' block (positive definite, no
@@ -81,7 +83,8 @@ class PlantFunctions:
     bodies: ca.Function
     angles: ca.Function
     terms: ca.Function
-    terms_free: ca.Function
+    mass: ca.Function
+    bias: ca.Function
     disturbance: ca.Function
     readouts: ca.Function
     ldl: ca.Function
@@ -159,23 +162,28 @@ def build_plant(robot: Robot) -> PlantFunctions:
     bodies = [_sym_inertia(Bs[N_BODY * i: N_BODY * (i + 1)]) for i in range(n)]
     pay_body = _sym_inertia(Bps)
     bodies[-1] = bodies[-1] + Inertia(att * pay_body.m, att * pay_body.h, att * pay_body.I)
-    M = ca.reshape(crba(chain, q, bodies=bodies, armature=arms).T, n * n, 1)  # row-major
-    bias = rnea(chain, q, qd, ca.SX.zeros(n), bodies=bodies, armature=arms)
+    # the terms see the bodies with the payload added while it is attached (the model file
+    # adds it when the input changes: the same two operations a parameter as here)
+    Bt = ca.SX.sym("Bt", N_BODY * n)
+    carried = [_sym_inertia(Bt[N_BODY * i: N_BODY * (i + 1)]) for i in range(n)]
+    M = ca.reshape(crba(chain, q, bodies=carried, armature=arms).T, n * n, 1)  # row-major
+    bias = rnea(chain, q, qd, ca.SX.zeros(n), bodies=carried, armature=arms)
     p_tip = fk(chain, q)[:3, 3]
     force, moment = wrench[:3], wrench[3:]
     F_s = ca.vertcat(moment + ca.cross(p_tip, force), force)  # the wrench at the base origin
     tau_ext = ca.mtimes(jacobian_space(chain, q).T, F_s)
-    names = ["q", "qd", "att", "wrench", "B", "Bp", "arm"]
-    terms_fn = ca.Function("terms", [q, qd, att, wrench, Bs, Bps, arms], [M, bias, tau_ext],
-                           names, ["M", "bias", "tau_ext"], opts)
-    # -- the same without the wrench, and d, from the joint angles' cosines and sines --------
+    terms_fn = ca.Function("terms", [q, qd, wrench, Bt, arms], [M, bias, tau_ext],
+                           ["q", "qd", "wrench", "Bt", "arm"], ["M", "bias", "tau_ext"], opts)
+    # -- the same without the wrench, and d, from the joint angles' cosines and sines, M and
+    # the bias apart (two shorter functions spill less than one) ---------------------------
     cs, sn = ca.SX.sym("c", n), ca.SX.sym("s", n)
     angles = JointAngles(cs, sn)
-    M_cs = ca.reshape(crba(chain, angles, bodies=bodies, armature=arms).T, n * n, 1)
-    bias_cs = rnea(chain, angles, qd, ca.SX.zeros(n), bodies=bodies, armature=arms)
-    names = ["c", "s", "qd", "att", "B", "Bp", "arm"]
-    free_fn = ca.Function("terms_free", [cs, sn, qd, att, Bs, Bps, arms], [M_cs, bias_cs],
-                          names, ["M", "bias"], opts)
+    M_cs = ca.reshape(crba(chain, angles, bodies=carried, armature=arms).T, n * n, 1)
+    bias_cs = rnea(chain, angles, qd, ca.SX.zeros(n), bodies=carried, armature=arms)
+    mass_fn = ca.Function("mass", [cs, sn, Bt, arms], [M_cs], ["c", "s", "Bt", "arm"], ["M"],
+                          opts)
+    bias_fn = ca.Function("bias", [cs, sn, qd, Bt, arms], [bias_cs],
+                          ["c", "s", "qd", "Bt", "arm"], ["bias"], opts)
 
     # -- outputs ---------------------------------------------------------------------------
     qdd_in, tau = ca.SX.sym("qdd", n), ca.SX.sym("tau", n)
@@ -196,7 +204,7 @@ def build_plant(robot: Robot) -> PlantFunctions:
                             ["q"], ["c", "s"], opts)
     read_fn = ca.Function("readouts", [q, qd, att, Bs, Bps, arms], [T, U, pose_flat],
                           ["q", "qd", "att", "B", "Bp", "arm"], ["T", "U", "pose"], opts)
-    return PlantFunctions(bodies_fn, angles_fn, terms_fn, free_fn, d_fn, read_fn,
+    return PlantFunctions(bodies_fn, angles_fn, terms_fn, mass_fn, bias_fn, d_fn, read_fn,
                           *ldl_functions(n))
 
 

@@ -5,8 +5,9 @@ counted by callgrind (exact and repeatable on a loaded machine, unlike times).
 The free scenario's run (default arm, TvUDE, 5 s at 1 kHz) is simulated once; its torques are
 then replayed through the FMU's binary by a small C driver (tools/bench/plant_replay.c) under
 valgrind's callgrind, and the instructions inside fmi2DoStep are divided by the steps, with
-the generated terms, the solves, d (the energies and tip pose are evaluated only when read)
-and the sensors apart.
+the generated terms (joint angles, M, the bias; `plant_gen_terms` while a wrench is on), the
+solves (the generated LDLᵀ and substitutions among them), d (the energies and tip pose are
+evaluated only when read), the sensors and their normal variates, and exp apart.
 
     python tools/count_plant.py [--json FILE]
 """
@@ -26,8 +27,11 @@ from pathlib import Path
 import numpy as np
 
 DRIVER = Path(__file__).parent / "bench" / "plant_replay.c"
-PARTS = ("fmi2DoStep", "plant_gen_terms", "plant_gen_terms_free", "solve", "plant_gen_disturbance",
-         "sense")
+# what is reported: the functions (inclusive), and the generated terms of a state together
+PARTS = ("fmi2DoStep", "plant_gen_angles", "plant_gen_mass", "plant_gen_bias", "plant_gen_terms",
+         "solve", "plant_gen_ldl", "plant_gen_ldl_solve", "plant_gen_disturbance", "sense",
+         "gauss", "exp")
+TERMS = ("plant_gen_angles", "plant_gen_mass", "plant_gen_bias", "plant_gen_terms")
 
 
 def record_run(out: Path) -> tuple[Path, str, list[int]]:
@@ -61,7 +65,8 @@ def record_run(out: Path) -> tuple[Path, str, list[int]]:
 
 def inclusive(report: str, name: str) -> int:
     """The inclusive instruction count of function `name` in callgrind_annotate's report."""
-    m = re.search(r"^\s*([\d,]+) \([^)]*\)\s+\S*:" + re.escape(name) + r" ", report, re.M)
+    m = re.search(r"^\s*([\d,]+) \([^)]*\)\s+\S*:" + re.escape(name) + r"(@@\S+)? ", report,
+                  re.M)
     return int(m.group(1).replace(",", "")) if m else 0
 
 
@@ -94,10 +99,11 @@ def main(argv=None) -> int:
         report = subprocess.run(["callgrind_annotate", "--inclusive=yes", str(cg)],
                                 capture_output=True, text=True, check=True).stdout
     per_step = {name: inclusive(report, name) / steps for name in PARTS}
+    per_step["terms (angles, mass, bias, terms)"] = sum(per_step[name] for name in TERMS)
     print(f"plant FMU, the default experiment's free run ({steps} steps): instructions per "
-          "fmi2DoStep (callgrind, inclusive)")
+          "fmi2DoStep (callgrind, inclusive; gauss and exp wherever called)")
     for name, value in per_step.items():
-        print(f"  {name:<24}{value:>10.0f}")
+        print(f"  {name:<36}{value:>10.0f}")
     if args.json:
         Path(args.json).write_text(json.dumps({"steps": steps,
                                                "instructions_per_step": per_step}, indent=2)

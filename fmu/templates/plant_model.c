@@ -50,6 +50,7 @@ struct ModelData {
     int32_t i[MODEL_NI];
     int32_t b[MODEL_NB];
     double B[10 * N], Bp[10], arm[N], fric[4 * N];
+    double Bt[10 * N]; /* B with the payload added to the last body while attached */
     double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
     Terms here; /* the terms at (q, qd) and the inputs they depend on, while `here_valid`
                  * (a new state or a change of the wrench, payload or friction clears it) */
@@ -203,10 +204,10 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
     t->factored = 0;
     plant_gen_angles(q, t->c, t->s);
     if (t->wrench_on) {
-        plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
-                        t->tau_ext);
-    } else { /* J_s^T 0 = 0 exactly: the cheaper function */
-        plant_gen_terms_free(t->c, t->s, qd, &m->att, m->B, m->Bp, m->arm, t->M, t->bias);
+        plant_gen_terms(q, qd, m->wrench, m->Bt, m->arm, t->M, t->bias, t->tau_ext);
+    } else { /* J_s^T 0 = 0 exactly: the cheaper functions */
+        plant_gen_mass(t->c, t->s, m->Bt, m->arm, t->M);
+        plant_gen_bias(t->c, t->s, qd, m->Bt, m->arm, t->bias);
         memset(t->tau_ext, 0, sizeof t->tau_ext);
     }
     for (k = 0; k < N; ++k) {
@@ -461,6 +462,15 @@ static void outputs(ModelData *m) {
     }
 }
 
+/* the bodies as the terms see them: the payload's parameters added to the last body's
+ * while attached (the operations the generated terms did themselves before) */
+static void carry_payload(ModelData *m, double att) {
+    int k;
+    m->att = att;
+    memcpy(m->Bt, m->B, sizeof m->Bt);
+    for (k = 0; k < 10; ++k) m->Bt[10 * (N - 1) + k] = m->B[10 * (N - 1) + k] + att * m->Bp[k];
+}
+
 /* the inputs of a step; the terms at the state are out of date if the wrench, the payload
  * or the friction (a brake) changed (bit for bit: what the terms were evaluated with) */
 static void read_inputs(ModelData *m) {
@@ -481,7 +491,7 @@ static void read_inputs(ModelData *m) {
         memcmp(coulomb, m->fric, sizeof coulomb))
         m->here_valid = 0;
     memcpy(m->wrench, wrench, sizeof wrench);
-    m->att = att;
+    if (att != m->att) carry_payload(m, att);
     memcpy(m->fric, coulomb, sizeof coulomb);
 }
 
@@ -512,6 +522,7 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     }
     for (k = 0; k < 10; ++k) payload[k] = m->r[R_PAYLOAD_MASS + k];
     plant_gen_bodies(pert, payload, m->B, m->Bp, m->arm);
+    carry_payload(m, m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0);
     for (k = 0; k < N; ++k) {
         const int on = m->b[B_FRICTION] != 0;
         m->fric[k] = on ? m->r[R_COULOMB + k] : 0;

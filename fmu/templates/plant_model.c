@@ -263,7 +263,7 @@ static void factorise(const ModelData *m, Terms *t) {
  * `hold` (if not NULL) the torque holding them takes. f_i = -dir_i slide_i - viscous_i on the
  * free joints. */
 static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
-    double rhs[N], r[N], x[N];
+    double rhs[N], x[N];
     int a, c;
     factorise(m, t);
     if (t->nf == N) { /* none stuck: no tests */
@@ -272,23 +272,29 @@ static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
             rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
         }
         plant_gen_ldl_solve(t->L, t->D, rhs, qdd);
-    } else {
-        for (a = 0; a < N; ++a) {
-            rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
-            if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
-        }
-        for (a = 0; a < N; ++a) r[a] = a < t->nf ? rhs[t->idx[a]] : 0;
-        if (t->nf > 0) plant_gen_ldl_solve(t->L, t->D, r, x);
-        for (a = 0; a < N; ++a) qdd[a] = 0;
-        for (a = 0; a < t->nf; ++a) qdd[t->idx[a]] = x[a];
+        if (hold != NULL) memset(hold, 0, N * sizeof *hold); /* nothing held */
+        return;
     }
+    for (a = 0; a < N; ++a) { /* the free block's right-hand side, padded with zeros */
+        if (a < t->nf) {
+            const int j = t->idx[a];
+            rhs[a] = m->tau[j] + t->tau_ext[j] - t->bias[j];
+            rhs[a] += -m->dir[j] * t->slide[j] - t->viscous[j];
+        } else {
+            rhs[a] = 0;
+        }
+        qdd[a] = 0;
+    }
+    if (t->nf > 0) plant_gen_ldl_solve(t->L, t->D, rhs, x);
+    for (a = 0; a < t->nf; ++a) qdd[t->idx[a]] = x[a];
     if (hold == NULL) return;
     for (a = 0; a < N; ++a) {
-        double s = -rhs[a];
+        double s;
         if (m->lock[a] == 0) {
             hold[a] = 0;
             continue;
         }
+        s = -(m->tau[a] + t->tau_ext[a] - t->bias[a]);
         for (c = 0; c < N; ++c) s += t->M[a * N + c] * qdd[c];
         hold[a] = s;
     }
@@ -393,21 +399,29 @@ static void internal_step(ModelData *m, int friction) {
 }
 
 /* -- sensors and outputs ------------------------------------------------------------------ */
+/* floor(y), inline: truncation is exact below 2^52, and every double above is an integer */
+static double floor_exact(double y) {
+    double t;
+    if (!(fabs(y) < 4503599627370496.0)) return y;
+    t = (double)(int64_t)y;
+    return t > y ? t - 1.0 : t;
+}
+
 static double quantise(double x, double res) {
-    return res > 0 ? res * floor(x / res + 0.5) : x;
+    return res > 0 ? res * floor_exact(x / res + 0.5) : x;
 }
 
 static void sense(ModelData *m, double dt, int first) {
     const int delay = m->i[I_DELAY_STEPS];
+    const double tf = m->r[R_VELOCITY_FILTER], gain = dt / (tf + dt);
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
         const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng, m->zig_x, m->zig_ratio),
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
-        const double tf = m->r[R_VELOCITY_FILTER];
         v += m->r[R_NOISE_QD + k] * gauss(&m->rng, m->zig_x, m->zig_ratio);
-        m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + dt / (tf + dt) * (v - m->v_filt[k]);
+        m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + gain * (v - m->v_filt[k]);
         m->q_raw_prev[k] = qm;
         m->q_hist[m->head][k] = qm;
         m->qd_hist[m->head][k] = m->v_filt[k];

@@ -195,14 +195,36 @@ static int inputs_finite(const ModelData *m, const ModelLog *log) {
 }
 
 /* -- dynamics ----------------------------------------------------------------------------- */
-static void evaluate_terms(const ModelData *m, const double *q, const double *qd, Terms *t) {
+/* cos and sin of q from those of a nearby q0 (an RK4 stage from its step's start), by the
+ * angle sum with Taylor polynomials for the small difference d: the truncation is below
+ * 2.6e-22 relative for |d| <= 1/32, the result within a few ulp of tvude_sincos's (absolute:
+ * about 1e-16), at a third of its cost. 0 if some difference is larger. */
+static int angles_near(const double *q0, const double *c0, const double *s0, const double *q,
+                       double *c, double *s) {
+    int k;
+    for (k = 0; k < N; ++k) {
+        const double d = q[k] - q0[k], z = d * d;
+        double sd, cd;
+        if (!(fabs(d) <= 0.03125)) return 0;
+        sd = d + d * z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040)));
+        cd = 1.0 + z * (-0.5 + z * (1.0 / 24 + z * (-1.0 / 720 + z * (1.0 / 40320))));
+        c[k] = c0[k] * cd - s0[k] * sd;
+        s[k] = s0[k] * cd + c0[k] * sd;
+    }
+    return 1;
+}
+
+/* the terms at (q, qd); `near` (if not NULL) the terms at q0, whose angles give these */
+static void evaluate_terms(const ModelData *m, const double *q, const double *qd, Terms *t,
+                           const Terms *near, const double *q0) {
     int k;
     t->wrench_on = 0;
     for (k = 0; k < 6; ++k) {
         if (m->wrench[k] != 0) t->wrench_on = 1;
     }
     t->factored = 0;
-    plant_gen_angles(q, t->c, t->s);
+    if (near == NULL || !angles_near(q0, near->c, near->s, q, t->c, t->s))
+        plant_gen_angles(q, t->c, t->s);
     if (t->wrench_on) {
         plant_gen_terms(q, qd, m->wrench, m->Bt, m->arm, t->M, t->bias, t->tau_ext);
     } else { /* J_s^T 0 = 0 exactly: the cheaper functions */
@@ -221,7 +243,7 @@ static void evaluate_terms(const ModelData *m, const double *q, const double *qd
 /* the terms at the current state: those evaluated there, if still valid */
 static Terms *terms_here(ModelData *m) {
     if (!m->here_valid) {
-        evaluate_terms(m, m->q, m->qd, &m->here);
+        evaluate_terms(m, m->q, m->qd, &m->here, NULL, NULL);
         m->here_valid = 1;
     }
     return &m->here;
@@ -332,11 +354,13 @@ static int same_state(const double *q, const double *qd, const double *q2, const
 }
 
 /* one RK4 stage's q'' at (q, qd): the terms of the state before it if it is the same (all
- * joints stuck: every stage is at the step's start), else evaluated into `t` */
+ * joints stuck: every stage is at the step's start), else evaluated into `t`, with the
+ * angles from those at the step's start (`start`, at m->q) */
 static void stage(ModelData *m, const double *q, const double *qd, Terms **prev, Terms *t,
-                  const double *q_prev, const double *qd_prev, double *qdd) {
+                  const double *q_prev, const double *qd_prev, const Terms *start,
+                  double *qdd) {
     if (!same_state(q, qd, q_prev, qd_prev)) {
-        evaluate_terms(m, q, qd, t);
+        evaluate_terms(m, q, qd, t, start, m->q);
         *prev = t;
     }
     solve(m, *prev, qdd, NULL);
@@ -345,23 +369,24 @@ static void stage(ModelData *m, const double *q, const double *qd, Terms **prev,
 static void rk4(ModelData *m, double h) {
     double k1[N], k2[N], k3[N], k4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
     Terms t2, t3, t4, *t = terms_here(m);
+    const Terms *start = t;
     int k;
     solve(m, t, k1, NULL);
     for (k = 0; k < N; ++k) {
         q2[k] = m->q[k] + 0.5 * h * m->qd[k];
         v2[k] = m->qd[k] + 0.5 * h * k1[k];
     }
-    stage(m, q2, v2, &t, &t2, m->q, m->qd, k2);
+    stage(m, q2, v2, &t, &t2, m->q, m->qd, start, k2);
     for (k = 0; k < N; ++k) {
         q3[k] = m->q[k] + 0.5 * h * v2[k];
         v3[k] = m->qd[k] + 0.5 * h * k2[k];
     }
-    stage(m, q3, v3, &t, &t3, q2, v2, k3);
+    stage(m, q3, v3, &t, &t3, q2, v2, start, k3);
     for (k = 0; k < N; ++k) {
         q4[k] = m->q[k] + h * v3[k];
         v4[k] = m->qd[k] + h * k3[k];
     }
-    stage(m, q4, v4, &t, &t4, q3, v3, k4);
+    stage(m, q4, v4, &t, &t4, q3, v3, start, k4);
     for (k = 0; k < N; ++k) {
         m->q[k] += h / 6.0 * (m->qd[k] + 2.0 * v2[k] + 2.0 * v3[k] + v4[k]);
         m->qd[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);

@@ -1,6 +1,7 @@
-"""The plant FMU's sensor noise (fmu/templates/plant_model.c: splitmix64 and a 256-layer
-ziggurat): its constants, its distribution, and that it is a deterministic function of the
-seed alone."""
+"""Numerics of the plant FMU's model file (fmu/templates/plant_model.c), compiled from the
+FMU's own sources: the sensor noise (splitmix64 and a 256-layer ziggurat: its constants, its
+distribution, a deterministic function of the seed alone) and the RK4 stages' joint angles
+(by the angle sum from the step's start)."""
 
 from __future__ import annotations
 
@@ -82,26 +83,34 @@ int main(int argc, char **argv) {  /* COUNT variates of seed 0's stream, as doub
 """
 
 
-@pytest.fixture(scope="module")
-def variates(fmu, tmp_path_factory) -> np.ndarray:
-    """Two million variates from the FMU's own model file, compiled with its flags."""
+def _harness(fmu: Path, folder: Path, main: str) -> Path:
+    """An executable of `main` with the model file included (its static functions in
+    reach), built from the FMU's sources with the FMU's flags."""
     import subprocess
     import zipfile
 
     from tvude.codegen.toolchain import find_compiler
     from tvude.fmu.package import PLANT_FLAGS, fmi_headers
 
-    tmp = tmp_path_factory.mktemp("draw")
     with zipfile.ZipFile(fmu) as zf:
         for name in zf.namelist():
             if name.startswith("sources/"):
-                (tmp / Path(name).name).write_bytes(zf.read(name))
-    (tmp / "draw.c").write_text(DRAW)
+                (folder / Path(name).name).write_bytes(zf.read(name))
+    (folder / "main.c").write_text(main)
     flags = [f for f in PLANT_FLAGS if f not in ("-shared", "-fPIC")]
-    exe = tmp / "draw"
-    subprocess.run([find_compiler("the noise test"), *flags, "-Wno-unused-function", "-I",
-                    str(tmp), "-I", str(fmi_headers()), "-o", str(exe), str(tmp / "draw.c"),
-                    str(tmp / "plant_gen.c"), "-lm"], check=True)
+    exe = folder / "main"
+    subprocess.run([find_compiler("the test"), *flags, "-Wno-unused-function", "-I",
+                    str(folder), "-I", str(fmi_headers()), "-o", str(exe),
+                    str(folder / "main.c"), str(folder / "plant_gen.c"), "-lm"], check=True)
+    return exe
+
+
+@pytest.fixture(scope="module")
+def variates(fmu, tmp_path_factory) -> np.ndarray:
+    """Two million variates from the FMU's own model file."""
+    import subprocess
+
+    exe = _harness(fmu, tmp_path_factory.mktemp("draw"), DRAW)
     out = subprocess.run([str(exe), "2000000"], capture_output=True, check=True).stdout
     return np.frombuffer(out, dtype=float)
 
@@ -150,3 +159,46 @@ def test_the_noise_depends_on_the_seed_only(fmu):
     assert np.array_equal(a, b)
     c = _noise(fmu, seed=6, steps=200)
     assert not np.any(a == c)
+
+
+ANGLES = """
+#include "plant_model.c"
+#include <stdio.h>
+int main(void) {  /* stdin: q0 q rows (N each); stdout: ok, c, s (N each) */
+    double q0[N], q[N], c0[N], s0[N], c[N], s[N];
+    int k;
+    for (;;) {
+        for (k = 0; k < N; ++k) if (scanf("%lf", &q0[k]) != 1) return 0;
+        for (k = 0; k < N; ++k) if (scanf("%lf", &q[k]) != 1) return 0;
+        for (k = 0; k < N; ++k) { c0[k] = cos(q0[k]); s0[k] = sin(q0[k]); }
+        printf("%d", angles_near(q0, c0, s0, q, c, s));
+        for (k = 0; k < N; ++k) printf(" %.17g", c[k]);
+        for (k = 0; k < N; ++k) printf(" %.17g", s[k]);
+        printf("\\n");
+    }
+}
+"""
+
+
+def test_stage_angles_by_the_angle_sum(fmu, tmp_path):
+    """cos and sin of a stage's angles from the step start's: within 4e-16 of the C
+    library's, for differences up to 1/32 rad; a larger one is refused (the generated
+    angles are used then)."""
+    import subprocess
+
+    exe = _harness(fmu, tmp_path, ANGLES)
+    rng = np.random.default_rng(11)
+    q0 = rng.uniform(-7, 7, (2000, 6))
+    d = rng.uniform(-1 / 32, 1 / 32, (2000, 6)) * rng.choice([1e-6, 1e-3, 1], (2000, 1))
+    q = q0 + d
+    q[-1, 3] = q0[-1, 3] + 0.04  # beyond the polynomials' range
+    lines = "\n".join(" ".join(repr(float(v)) for v in np.concatenate([a, b]))
+                      for a, b in zip(q0, q, strict=True))
+    out = subprocess.run([str(exe)], input=lines + "\n", capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    rows = np.array([[float(v) for v in line.split()] for line in out if line])
+    assert rows.shape == (2000, 13)
+    assert np.all(rows[:-1, 0] == 1) and rows[-1, 0] == 0
+    c, s = rows[:-1, 1:7], rows[:-1, 7:]
+    assert np.abs(c - np.cos(q[:-1])).max() < 4e-16
+    assert np.abs(s - np.sin(q[:-1])).max() < 4e-16

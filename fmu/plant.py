@@ -11,21 +11,30 @@ Generated functions (all inputs and outputs flat vectors):
       B: the 10 inertial parameters (m, m·c, I about the joint-frame origin) of each perturbed
       body; Bp: the payload's, at the last joint frame; arm: the armature. Evaluated once,
       when the parameters are fixed.
-  terms(q, qd, att, wrench, B, Bp, arm) -> (M, bias, tau_ext)
+  terms(q, qd, wrench, Bt, arm) -> (M, bias, tau_ext)
       the rigid-body terms of M(q) q̈ = τ + J_sᵀ F + f − C q̇ − g at one state: M (full,
-      row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies, J_sᵀ F the tip wrench's
-      joint torques; `terms_free(q, qd, att, B, Bp, arm) -> (M, bias)` the same without a
-      wrench (the FMU picks it while the wrench is zero: J_sᵀ·0 is exactly 0). The torque,
+      row-major) by CRBA and C q̇ + g by RNEA on the symbolic bodies Bt (B with the payload
+      added to the last while attached: the model file adds it), J_sᵀ F the tip wrench's
+      joint torques; `mass(c, s, Bt, arm) -> M` and `bias(c, s, qd, Bt, arm) -> bias` the
+      same without a wrench (the FMU picks them while the wrench is zero: J_sᵀ·0 is exactly
+      0), from the cosines and sines of the joint angles, `angles(q) -> (c, s)`, which
+      `disturbance` shares at the same state (the joints none of them reads get 1 and 0,
+      uncomputed). The torque,
       friction and the stick–slip masking are not in them: the model file
       (`templates/plant_model.c`) solves the masked system for each torque and set of stuck
       joints by an LDLᵀ factorisation of the free joints' block (positive definite, no
       pivoting), so one evaluation serves every solve at that state (docs/plant.md).
-  disturbance(q, qd, qdd, tau) -> d
+  disturbance(c, s, qd, qdd, tau) -> d
       the true lumped disturbance of eq. (5) with respect to the *nominal* model,
       d = M̂ q̈ + Ĉ q̇ + ĝ − τ: exactly what the UDE estimates (eq. 8, Ṗ + H = τ + d).
   readouts(q, qd, att, B, Bp, arm) -> (T, U, pose)
       kinetic and potential energy of the true arm, the tip pose (position, rotation row by
       row): evaluated by the FMU only when one of them is read (a run logs d, not these).
+  ldl(M) -> (L, D), ldl_solve(L, D, rhs) -> x
+      M = L D Lᵀ (unit lower L, strictly lower part row by row; no pivoting: M is positive
+      definite) and the two triangular solves, straight-line for the full n × n; the model
+      file gives them the free joints' block in the leading rows, padded with the identity
+      (which leaves every operation on the block as it was and gives exact zeros elsewhere).
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ import numpy as np
 from tvude.codegen.chain import Chain
 from tvude.codegen.crba import crba
 from tvude.codegen.energy import potential_energy
-from tvude.codegen.kinematics import fk, jacobian_space
+from tvude.codegen.kinematics import JointAngles, fk, jacobian_space
 from tvude.codegen.model import Robot
 from tvude.codegen.momentum import momentum_terms
 from tvude.codegen.rnea import rnea
@@ -72,12 +81,56 @@ def _perturbed(body: Inertia, scale_m, scale_I, shift) -> Inertia:
 @dataclass(frozen=True)
 class PlantFunctions:
     bodies: ca.Function
+    angles: ca.Function
     terms: ca.Function
-    terms_free: ca.Function
+    mass: ca.Function
+    bias: ca.Function
     disturbance: ca.Function
     readouts: ca.Function
+    ldl: ca.Function
+    ldl_solve: ca.Function
 
 
+def ldl_functions(n: int) -> tuple[ca.Function, ca.Function]:
+    """(ldl, ldl_solve) of the module docstring: the operations, in their order, of the
+    loops they replace (d -= L_bc L_bc D_c; s -= L_ac L_bc D_c; L_ab = s / d; then
+    y_a = r_a - Σ L_ac y_c, x_a = y_a / D_a - Σ_{c>a} L_ca x_c), so the bits are theirs."""
+    M = ca.SX.sym("M", n * n)  # row-major; only the lower triangle is read
+    L = [[None] * n for _ in range(n)]
+    D = [None] * n
+    for b in range(n):
+        d = M[b * n + b]
+        for c in range(b):
+            d = d - L[b][c] * L[b][c] * D[c]
+        D[b] = d
+        for a in range(b + 1, n):
+            s = M[a * n + b]
+            for c in range(b):
+                s = s - L[a][c] * L[b][c] * D[c]
+            L[a][b] = s / d
+    strict = [L[a][c] for a in range(n) for c in range(a)]
+    Ls, Ds, r = ca.SX.sym("L", len(strict)), ca.SX.sym("D", n), ca.SX.sym("rhs", n)
+    ldl = ca.Function("ldl", [M], [ca.vertcat(*strict), ca.vertcat(*D)], ["M"], ["L", "D"],
+                      {"cse": True})
+    Lsym = {}
+    for a in range(n):
+        for c in range(a):
+            Lsym[a, c] = Ls[len(Lsym)]
+    y = [None] * n
+    for a in range(n):
+        s = r[a]
+        for c in range(a):
+            s = s - Lsym[a, c] * y[c]
+        y[a] = s
+    x = [None] * n
+    for a in reversed(range(n)):
+        s = y[a] / Ds[a]
+        for c in range(a + 1, n):
+            s = s - Lsym[c, a] * x[c]
+        x[a] = s
+    solve = ca.Function("ldl_solve", [Ls, Ds, r], [ca.vertcat(*x)], ["L", "D", "rhs"], ["x"],
+                        {"cse": True})
+    return ldl, solve
 def build_plant(robot: Robot) -> PlantFunctions:
     chain: Chain = robot.chain
     n = robot.n
@@ -109,18 +162,28 @@ def build_plant(robot: Robot) -> PlantFunctions:
     bodies = [_sym_inertia(Bs[N_BODY * i: N_BODY * (i + 1)]) for i in range(n)]
     pay_body = _sym_inertia(Bps)
     bodies[-1] = bodies[-1] + Inertia(att * pay_body.m, att * pay_body.h, att * pay_body.I)
-    M = ca.reshape(crba(chain, q, bodies=bodies, armature=arms).T, n * n, 1)  # row-major
-    bias = rnea(chain, q, qd, ca.SX.zeros(n), bodies=bodies, armature=arms)
+    # the terms see the bodies with the payload added while it is attached (the model file
+    # adds it when the input changes: the same two operations a parameter as here)
+    Bt = ca.SX.sym("Bt", N_BODY * n)
+    carried = [_sym_inertia(Bt[N_BODY * i: N_BODY * (i + 1)]) for i in range(n)]
+    M = ca.reshape(crba(chain, q, bodies=carried, armature=arms).T, n * n, 1)  # row-major
+    bias = rnea(chain, q, qd, ca.SX.zeros(n), bodies=carried, armature=arms)
     p_tip = fk(chain, q)[:3, 3]
     force, moment = wrench[:3], wrench[3:]
     F_s = ca.vertcat(moment + ca.cross(p_tip, force), force)  # the wrench at the base origin
     tau_ext = ca.mtimes(jacobian_space(chain, q).T, F_s)
-    names = ["q", "qd", "att", "wrench", "B", "Bp", "arm"]
-    terms_fn = ca.Function("terms", [q, qd, att, wrench, Bs, Bps, arms], [M, bias, tau_ext],
-                           names, ["M", "bias", "tau_ext"], opts)
-    names.remove("wrench")
-    free_fn = ca.Function("terms_free", [q, qd, att, Bs, Bps, arms], [M, bias], names,
-                          ["M", "bias"], opts)
+    terms_fn = ca.Function("terms", [q, qd, wrench, Bt, arms], [M, bias, tau_ext],
+                           ["q", "qd", "wrench", "Bt", "arm"], ["M", "bias", "tau_ext"], opts)
+    # -- the same without the wrench, and d, from the joint angles' cosines and sines, M and
+    # the bias apart (two shorter functions spill less than one) ---------------------------
+    cs, sn = ca.SX.sym("c", n), ca.SX.sym("s", n)
+    angles = JointAngles(cs, sn)
+    M_cs = ca.reshape(crba(chain, angles, bodies=carried, armature=arms).T, n * n, 1)
+    bias_cs = rnea(chain, angles, qd, ca.SX.zeros(n), bodies=carried, armature=arms)
+    mass_fn = ca.Function("mass", [cs, sn, Bt, arms], [M_cs], ["c", "s", "Bt", "arm"], ["M"],
+                          opts)
+    bias_fn = ca.Function("bias", [cs, sn, qd, Bt, arms], [bias_cs],
+                          ["c", "s", "qd", "Bt", "arm"], ["bias"], opts)
 
     # -- outputs ---------------------------------------------------------------------------
     qdd_in, tau = ca.SX.sym("qdd", n), ca.SX.sym("tau", n)
@@ -129,12 +192,20 @@ def build_plant(robot: Robot) -> PlantFunctions:
     U = potential_energy(chain, q, bodies=bodies)
     pose = fk(chain, q)
     pose_flat = ca.vertcat(pose[:3, 3], ca.reshape(pose[:3, :3].T, 9, 1))  # R row by row
-    d = rnea(chain, q, qd, qdd_in) - tau  # nominal model: eq. (5) as the UDE sees it
-    d_fn = ca.Function("disturbance", [q, qd, qdd_in, tau], [d], ["q", "qd", "qdd", "tau"],
-                       ["d"], opts)
+    d = rnea(chain, angles, qd, qdd_in) - tau  # nominal model: eq. (5) as the UDE sees it
+    d_fn = ca.Function("disturbance", [cs, sn, qd, qdd_in, tau], [d],
+                       ["c", "s", "qd", "qdd", "tau"], ["d"], opts)
+    used = [i for i in range(n) if any(ca.depends_on(e, ca.vertcat(cs[i], sn[i]))
+                                       for e in (M_cs, bias_cs, d))]
+    angles_fn = ca.Function("angles", [q], [ca.vertcat(*(ca.cos(q[i]) if i in used else 1
+                                                         for i in range(n))),
+                                            ca.vertcat(*(ca.sin(q[i]) if i in used else 0
+                                                         for i in range(n)))],
+                            ["q"], ["c", "s"], opts)
     read_fn = ca.Function("readouts", [q, qd, att, Bs, Bps, arms], [T, U, pose_flat],
                           ["q", "qd", "att", "B", "Bp", "arm"], ["T", "U", "pose"], opts)
-    return PlantFunctions(bodies_fn, terms_fn, free_fn, d_fn, read_fn)
+    return PlantFunctions(bodies_fn, angles_fn, terms_fn, mass_fn, bias_fn, d_fn, read_fn,
+                          *ldl_functions(n))
 
 
 # -- the plant's parameters ------------------------------------------------------------------

@@ -33,11 +33,12 @@
 /* the rigid-body terms at one state, and the friction's state-dependent parts there */
 typedef struct {
     double M[N * N], bias[N], tau_ext[N];
+    double c[N], s[N]; /* cos and sin of the joint angles (plant_gen_angles) */
     double slide[N], viscous[N]; /* f_c + f_s e^{-(v/v_s)^2} and f_v v */
-    double att, wrench[6], fric[4 * N]; /* the inputs they were evaluated with */
     int wrench_on;
-    /* the LDL^T factors of the free joints' block of M, for the stuck set `lock` */
-    double L[N][N], D[N], lock[N];
+    /* the LDL^T factors of the free joints' block of M, for the stuck set `lock`: that block
+     * in the leading rows, padded with the identity (plant_gen_ldl) */
+    double L[N * (N - 1) / 2 + 1], D[N], lock[N];
     int idx[N], nf, factored;
 } Terms;
 
@@ -46,8 +47,10 @@ struct ModelData {
     int32_t i[MODEL_NI];
     int32_t b[MODEL_NB];
     double B[10 * N], Bp[10], arm[N], fric[4 * N];
+    double Bt[10 * N]; /* B with the payload added to the last body while attached */
     double q[N], qd[N], dir[N], lock[N], qdd[N], tau[N], wrench[6], att;
-    Terms here; /* the terms at (q, qd), while `here_valid` */
+    Terms here; /* the terms at (q, qd) and the inputs they depend on, while `here_valid`
+                 * (a new state or a change of the wrench, payload or friction clears it) */
     int here_valid;
     int readouts_valid; /* the energies and the tip pose are those of (q, qd, att) */
     int32_t real_inputs[MODEL_NR], n_real_inputs;
@@ -71,15 +74,19 @@ void model_set_defaults(ModelData *m) {
     memcpy(m->b, model_boolean_start, sizeof m->b);
 }
 
-/* -- seeded noise: splitmix64 and Box-Muller -------------------------------------------- */
+/* -- seeded noise: splitmix64 and Box-Muller ------------------------------------------ */
 static double uniform01(uint64_t *s) {
     uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
     z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
     z ^= z >> 31;
-    return ((double)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
+    /* (an int64 below 2^53 converts in one instruction, an unsigned one does not) */
+    return ((double)(int64_t)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
 }
 
+/* A 256-layer ziggurat (exact, a seventh of the cost) was tried: it changes the noise's
+ * realisation, and one of the experiments' comparisons (tests/test_experiments.py, TvUDE's
+ * torque chatter against UDE's at 250 Hz, 0.14 % apart) turns on the realisation. */
 static double gauss(uint64_t *s) {
     const double u1 = uniform01(s), u2 = uniform01(s);
     return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
@@ -136,94 +143,128 @@ static int inputs_finite(const ModelData *m, const ModelLog *log) {
 }
 
 /* -- dynamics ----------------------------------------------------------------------------- */
-static void evaluate_terms(const ModelData *m, const double *q, const double *qd, Terms *t) {
+/* cos and sin of q from those of a nearby q0 (an RK4 stage from its step's start), by the
+ * angle sum with Taylor polynomials for the small difference d: the truncation is below
+ * 2.6e-22 relative for |d| <= 1/32, the result within a few ulp of tvude_sincos's (absolute:
+ * about 1e-16), at a third of its cost. 0 if some difference is larger. */
+static int angles_near(const double *q0, const double *c0, const double *s0, const double *q,
+                       double *c, double *s) {
+    int k;
+    for (k = 0; k < N; ++k) {
+        const double d = q[k] - q0[k], z = d * d;
+        double sd, cd;
+        if (!(fabs(d) <= 0.03125)) return 0;
+        sd = d + d * z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040)));
+        cd = 1.0 + z * (-0.5 + z * (1.0 / 24 + z * (-1.0 / 720 + z * (1.0 / 40320))));
+        c[k] = c0[k] * cd - s0[k] * sd;
+        s[k] = s0[k] * cd + c0[k] * sd;
+    }
+    return 1;
+}
+
+/* the terms at (q, qd); `near` (if not NULL) the terms at q0, whose angles give these */
+static void evaluate_terms(const ModelData *m, const double *q, const double *qd, Terms *t,
+                           const Terms *near, const double *q0) {
     int k;
     t->wrench_on = 0;
     for (k = 0; k < 6; ++k) {
-        t->wrench[k] = m->wrench[k];
         if (m->wrench[k] != 0) t->wrench_on = 1;
     }
-    t->att = m->att;
     t->factored = 0;
-    memcpy(t->fric, m->fric, sizeof t->fric);
+    if (near == NULL || !angles_near(q0, near->c, near->s, q, t->c, t->s))
+        plant_gen_angles(q, t->c, t->s);
     if (t->wrench_on) {
-        plant_gen_terms(q, qd, &m->att, m->wrench, m->B, m->Bp, m->arm, t->M, t->bias,
-                        t->tau_ext);
-    } else { /* J_s^T 0 = 0 exactly: the cheaper function */
-        plant_gen_terms_free(q, qd, &m->att, m->B, m->Bp, m->arm, t->M, t->bias);
+        plant_gen_terms(q, qd, m->wrench, m->Bt, m->arm, t->M, t->bias, t->tau_ext);
+    } else { /* J_s^T 0 = 0 exactly: the cheaper functions */
+        plant_gen_mass(t->c, t->s, m->Bt, m->arm, t->M);
+        plant_gen_bias(t->c, t->s, qd, m->Bt, m->arm, t->bias);
         memset(t->tau_ext, 0, sizeof t->tau_ext);
     }
     for (k = 0; k < N; ++k) {
         const double x = qd[k] / m->fric[2 * N + k];
-        t->slide[k] = m->fric[k] + m->fric[N + k] * exp(-(x * x));
+        /* e^{-0} = 1 exactly: a joint at rest (every stuck one) needs no exp */
+        t->slide[k] = m->fric[k] + (x == 0 ? m->fric[N + k] : m->fric[N + k] * exp(-(x * x)));
         t->viscous[k] = m->fric[3 * N + k] * qd[k];
     }
 }
 
-/* the terms at the current state: those evaluated there, if the inputs they depend on are
- * still the same */
+/* the terms at the current state: those evaluated there, if still valid */
 static Terms *terms_here(ModelData *m) {
-    Terms *t = &m->here;
-    if (!m->here_valid || t->att != m->att || memcmp(t->wrench, m->wrench, sizeof t->wrench) ||
-        memcmp(t->fric, m->fric, sizeof t->fric)) {
-        evaluate_terms(m, m->q, m->qd, &m->here);
+    if (!m->here_valid) {
+        evaluate_terms(m, m->q, m->qd, &m->here, NULL, NULL);
         m->here_valid = 1;
     }
-    return t;
+    return &m->here;
 }
 
 /* the free joints' block of M factorised as L D L^T (symmetric positive definite: no
- * pivoting), once per state and set of stuck joints */
+ * pivoting), once per state and set of stuck joints. The generated factorisation is for the
+ * full N x N: with joints stuck, the free block goes into the leading rows, the rest is the
+ * identity, which changes no operation on the block (the padding's factors are exact zeros
+ * and ones). */
 static void factorise(const ModelData *m, Terms *t) {
-    int a, b, c;
-    if (t->factored && memcmp(t->lock, m->lock, sizeof t->lock) == 0) return;
-    memcpy(t->lock, m->lock, sizeof t->lock);
+    double block[N * N];
+    int a, b;
+    if (t->factored) {
+        for (a = 0; a < N && t->lock[a] == m->lock[a]; ++a) continue;
+        if (a == N) return;
+    }
     t->nf = 0;
     for (a = 0; a < N; ++a) {
-        if (m->lock[a] == 0) t->idx[t->nf++] = a;
-    }
-    for (b = 0; b < t->nf; ++b) {
-        double d = t->M[t->idx[b] * N + t->idx[b]];
-        for (c = 0; c < b; ++c) d -= t->L[b][c] * t->L[b][c] * t->D[c];
-        t->D[b] = d;
-        for (a = b + 1; a < t->nf; ++a) {
-            double s = t->M[t->idx[a] * N + t->idx[b]];
-            for (c = 0; c < b; ++c) s -= t->L[a][c] * t->L[b][c] * t->D[c];
-            t->L[a][b] = s / d;
-        }
+        t->lock[a] = m->lock[a];
+        t->idx[t->nf] = a;
+        t->nf += m->lock[a] == 0;
     }
     t->factored = 1;
+    if (t->nf == N) {
+        plant_gen_ldl(t->M, t->L, t->D);
+        return;
+    }
+    if (t->nf == 0) return;
+    for (a = 0; a < N; ++a) {
+        for (b = 0; b <= a; ++b) { /* the lower triangle is all ldl reads */
+            block[a * N + b] = a < t->nf ? t->M[t->idx[a] * N + t->idx[b]] : (a == b);
+        }
+    }
+    plant_gen_ldl(block, t->L, t->D);
 }
 
 /* q'' of M q'' = tau + J_s^T F + f - C q' - g with the joints in `lock` held (q''_i = 0), and
  * `hold` (if not NULL) the torque holding them takes. f_i = -dir_i slide_i - viscous_i on the
  * free joints. */
 static void solve(const ModelData *m, Terms *t, double *qdd, double *hold) {
-    double rhs[N], y[N];
+    double rhs[N], x[N];
     int a, c;
     factorise(m, t);
-    for (a = 0; a < N; ++a) {
-        rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
-        if (m->lock[a] == 0) rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
+    if (t->nf == N) { /* none stuck: no tests */
+        for (a = 0; a < N; ++a) {
+            rhs[a] = m->tau[a] + t->tau_ext[a] - t->bias[a];
+            rhs[a] += -m->dir[a] * t->slide[a] - t->viscous[a];
+        }
+        plant_gen_ldl_solve(t->L, t->D, rhs, qdd);
+        if (hold != NULL) memset(hold, 0, N * sizeof *hold); /* nothing held */
+        return;
+    }
+    for (a = 0; a < N; ++a) { /* the free block's right-hand side, padded with zeros */
+        if (a < t->nf) {
+            const int j = t->idx[a];
+            rhs[a] = m->tau[j] + t->tau_ext[j] - t->bias[j];
+            rhs[a] += -m->dir[j] * t->slide[j] - t->viscous[j];
+        } else {
+            rhs[a] = 0;
+        }
         qdd[a] = 0;
     }
-    for (a = 0; a < t->nf; ++a) {
-        double s = rhs[t->idx[a]];
-        for (c = 0; c < a; ++c) s -= t->L[a][c] * y[c];
-        y[a] = s;
-    }
-    for (a = t->nf - 1; a >= 0; --a) {
-        double s = y[a] / t->D[a];
-        for (c = a + 1; c < t->nf; ++c) s -= t->L[c][a] * qdd[t->idx[c]];
-        qdd[t->idx[a]] = s;
-    }
+    if (t->nf > 0) plant_gen_ldl_solve(t->L, t->D, rhs, x);
+    for (a = 0; a < t->nf; ++a) qdd[t->idx[a]] = x[a];
     if (hold == NULL) return;
     for (a = 0; a < N; ++a) {
-        double s = -rhs[a];
+        double s;
         if (m->lock[a] == 0) {
             hold[a] = 0;
             continue;
         }
+        s = -(m->tau[a] + t->tau_ext[a] - t->bias[a]);
         for (c = 0; c < N; ++c) s += t->M[a * N + c] * qdd[c];
         hold[a] = s;
     }
@@ -261,11 +302,13 @@ static int same_state(const double *q, const double *qd, const double *q2, const
 }
 
 /* one RK4 stage's q'' at (q, qd): the terms of the state before it if it is the same (all
- * joints stuck: every stage is at the step's start), else evaluated into `t` */
+ * joints stuck: every stage is at the step's start), else evaluated into `t`, with the
+ * angles from those at the step's start (`start`, at m->q) */
 static void stage(ModelData *m, const double *q, const double *qd, Terms **prev, Terms *t,
-                  const double *q_prev, const double *qd_prev, double *qdd) {
+                  const double *q_prev, const double *qd_prev, const Terms *start,
+                  double *qdd) {
     if (!same_state(q, qd, q_prev, qd_prev)) {
-        evaluate_terms(m, q, qd, t);
+        evaluate_terms(m, q, qd, t, start, m->q);
         *prev = t;
     }
     solve(m, *prev, qdd, NULL);
@@ -274,23 +317,24 @@ static void stage(ModelData *m, const double *q, const double *qd, Terms **prev,
 static void rk4(ModelData *m, double h) {
     double k1[N], k2[N], k3[N], k4[N], q2[N], v2[N], q3[N], v3[N], q4[N], v4[N];
     Terms t2, t3, t4, *t = terms_here(m);
+    const Terms *start = t;
     int k;
     solve(m, t, k1, NULL);
     for (k = 0; k < N; ++k) {
         q2[k] = m->q[k] + 0.5 * h * m->qd[k];
         v2[k] = m->qd[k] + 0.5 * h * k1[k];
     }
-    stage(m, q2, v2, &t, &t2, m->q, m->qd, k2);
+    stage(m, q2, v2, &t, &t2, m->q, m->qd, start, k2);
     for (k = 0; k < N; ++k) {
         q3[k] = m->q[k] + 0.5 * h * v2[k];
         v3[k] = m->qd[k] + 0.5 * h * k2[k];
     }
-    stage(m, q3, v3, &t, &t3, q2, v2, k3);
+    stage(m, q3, v3, &t, &t3, q2, v2, start, k3);
     for (k = 0; k < N; ++k) {
         q4[k] = m->q[k] + h * v3[k];
         v4[k] = m->qd[k] + h * k3[k];
     }
-    stage(m, q4, v4, &t, &t4, q3, v3, k4);
+    stage(m, q4, v4, &t, &t4, q3, v3, start, k4);
     for (k = 0; k < N; ++k) {
         m->q[k] += h / 6.0 * (m->qd[k] + 2.0 * v2[k] + 2.0 * v3[k] + v4[k]);
         m->qd[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
@@ -328,21 +372,29 @@ static void internal_step(ModelData *m, int friction) {
 }
 
 /* -- sensors and outputs ------------------------------------------------------------------ */
+/* floor(y), inline: truncation is exact below 2^52, and every double above is an integer */
+static double floor_exact(double y) {
+    double t;
+    if (!(fabs(y) < 4503599627370496.0)) return y;
+    t = (double)(int64_t)y;
+    return t > y ? t - 1.0 : t;
+}
+
 static double quantise(double x, double res) {
-    return res > 0 ? res * floor(x / res + 0.5) : x;
+    return res > 0 ? res * floor_exact(x / res + 0.5) : x;
 }
 
 static void sense(ModelData *m, double dt, int first) {
     const int delay = m->i[I_DELAY_STEPS];
+    const double tf = m->r[R_VELOCITY_FILTER], gain = dt / (tf + dt);
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
         const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng),
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
-        const double tf = m->r[R_VELOCITY_FILTER];
         v += m->r[R_NOISE_QD + k] * gauss(&m->rng);
-        m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + dt / (tf + dt) * (v - m->v_filt[k]);
+        m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + gain * (v - m->v_filt[k]);
         m->q_raw_prev[k] = qm;
         m->q_hist[m->head][k] = qm;
         m->qd_hist[m->head][k] = m->v_filt[k];
@@ -384,8 +436,9 @@ void model_prepare_reals(ModelData *m, const uint32_t *vr, size_t n) {
 static void outputs(ModelData *m) {
     double d[N];
     int k;
-    solve(m, terms_here(m), m->qdd, NULL);
-    plant_gen_disturbance(m->q, m->qd, m->qdd, m->tau, d);
+    Terms *t = terms_here(m);
+    solve(m, t, m->qdd, NULL);
+    plant_gen_disturbance(t->c, t->s, m->qd, m->qdd, m->tau, d);
     m->readouts_valid = 0;
     for (k = 0; k < N; ++k) {
         m->r[R_Q + k] = m->q[k];
@@ -396,19 +449,37 @@ static void outputs(ModelData *m) {
     }
 }
 
+/* the bodies as the terms see them: the payload's parameters added to the last body's
+ * while attached (the operations the generated terms did themselves before) */
+static void carry_payload(ModelData *m, double att) {
+    int k;
+    m->att = att;
+    memcpy(m->Bt, m->B, sizeof m->Bt);
+    for (k = 0; k < 10; ++k) m->Bt[10 * (N - 1) + k] = m->B[10 * (N - 1) + k] + att * m->Bp[k];
+}
+
+/* the inputs of a step; the terms at the state are out of date if the wrench, the payload
+ * or the friction (a brake) changed (bit for bit: what the terms were evaluated with) */
 static void read_inputs(ModelData *m) {
+    double wrench[6], att, coulomb[N];
     int k;
     for (k = 0; k < N; ++k) {
         const double lim = m->r[R_TAU_MAX + k], t = m->r[R_TAU + k];
         m->tau[k] = t > lim ? lim : (t < -lim ? -lim : t);
     }
-    for (k = 0; k < 6; ++k) m->wrench[k] = m->r[R_WRENCH + k];
-    m->att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
+    for (k = 0; k < 6; ++k) wrench[k] = m->r[R_WRENCH + k];
+    att = m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0;
     for (k = 0; k < N; ++k) { /* a brake is Coulomb friction: it slips, then holds */
         const double joint = m->b[B_FRICTION] ? m->r[R_COULOMB + k] : 0;
-        m->fric[k] = joint + (m->b[B_BRAKE + k] ? m->r[R_BRAKE_TORQUE + k] : 0);
+        coulomb[k] = joint + (m->b[B_BRAKE + k] ? m->r[R_BRAKE_TORQUE + k] : 0);
         if (m->b[B_BRAKE + k] && m->qd[k] == 0) m->lock[k] = 1; /* at rest: held at once */
     }
+    if (memcmp(wrench, m->wrench, sizeof wrench) || memcmp(&att, &m->att, sizeof att) ||
+        memcmp(coulomb, m->fric, sizeof coulomb))
+        m->here_valid = 0;
+    memcpy(m->wrench, wrench, sizeof wrench);
+    if (att != m->att) carry_payload(m, att);
+    memcpy(m->fric, coulomb, sizeof coulomb);
 }
 
 /* stick-slip logic runs with friction on, or any brake engaged */
@@ -438,6 +509,7 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     }
     for (k = 0; k < 10; ++k) payload[k] = m->r[R_PAYLOAD_MASS + k];
     plant_gen_bodies(pert, payload, m->B, m->Bp, m->arm);
+    carry_payload(m, m->b[B_PAYLOAD_ATTACHED] ? 1.0 : 0.0);
     for (k = 0; k < N; ++k) {
         const int on = m->b[B_FRICTION] != 0;
         m->fric[k] = on ? m->r[R_COULOMB + k] : 0;

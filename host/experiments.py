@@ -7,8 +7,9 @@
 Every run starts from rest at the first setpoint and is first held there for `settle`
 seconds (not recorded; the payload, where there is one, is on), so each controller starts
 settled and the metrics measure the task, not the switch-on. The setpoints come from the
-QP IK (eq. 2); the controller is the generated C core; the plant is the FMU of the true arm,
-its measurement `delay_steps` samples late (default 1: a CAN round trip).
+QP IK (eq. 2), rounded to float32 as the link carries them to the firmware
+(`link.setpoint_on_wire`); the controller is the generated C core; the plant is the FMU of
+the true arm, its measurement `delay_steps` samples late (default 1: a CAN round trip).
 
 Gains: the config's ``[controller]`` values; every velocity gain it does not give is derived
 for the rate and delay in use (`codegen/gains.py`), and all are checked against the sampled
@@ -37,6 +38,7 @@ from tvude.codegen.model import Robot
 from tvude.codegen.names import REPORT_ORDER
 
 from .cosim import Event, Run, Setpoints, simulate
+from .link import setpoint_on_wire
 
 SCENARIOS = ("free", "static", "transient")
 CONTROLLERS = REPORT_ORDER
@@ -210,8 +212,10 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str,
     K = int(round(total * s.rate))
     if len(plan.t) < K:
         raise ModelError(f"the IK plan is {len(plan.t)} steps long, {K} needed")
-    return (Setpoints(np.arange(K) / s.rate, plan.q_des[:K], plan.qd_des[:K], plan.qdd_des[:K]),
-            plan.messages)
+    # as the link carries them (float32): the rig's firmware and the direct co-simulation
+    # track the same setpoints
+    return (Setpoints(np.arange(K) / s.rate, *(setpoint_on_wire(a[:K]) for a in (
+        plan.q_des, plan.qd_des, plan.qdd_des))), plan.messages)
 
 
 @dataclass

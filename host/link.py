@@ -34,6 +34,18 @@ COMMANDS = {"arm": ("MAV_CMD_COMPONENT_ARM_DISARM", 1.0),
             "controller": ("ARM_CMD_SET_CONTROLLER", None), "reset": ("ARM_CMD_RESET", 0.0),
             "hold": ("ARM_CMD_HOLD", 0.0), "compliant": ("ARM_CMD_COMPLIANT", None)}
 CONTROLLERS = {"tvude": 0, "ude": 1, "pd": 2}
+SETPOINT_WIRE = np.float32   # ARM_SETPOINT's q_des, qd_des, qdd_des (codegen/dialect)
+
+
+def setpoint_on_wire(values) -> np.ndarray:
+    """A setpoint's values as ARM_SETPOINT carries them: rounded to float32 (to nearest, as
+    pymavlink packs them), back as doubles, which is what the firmware's FIFO holds. Both ends
+    of a comparison with the rig use it: the link sends these values and the direct
+    co-simulation's plan is made of them (host/experiments.py), so that the rig and the
+    co-simulation track the same setpoint (docs/link.md: float32 resolves 2.4e-7 rad at
+    3 rad). A value beyond float32's range becomes ±inf, which the firmware refuses."""
+    with np.errstate(over="ignore"):
+        return np.asarray(values, dtype=float).astype(SETPOINT_WIRE).astype(float)
 
 
 def load_key(path: str | Path) -> bytes:
@@ -306,7 +318,7 @@ class ArmLink:
         n = self.n
 
         def pad(v):
-            v = [float(x) for x in v]
+            v = setpoint_on_wire(v).ravel().tolist()
             if len(v) != n:
                 raise ValueError(f"setpoint of {len(v)} values, the arm has {n} joints")
             return v + [0.0] * (9 - n)

@@ -65,9 +65,9 @@
       <field type="uint64_t" name="time_usec" units="us">Trajectory time of this setpoint.</field>
       <field type="uint32_t" name="seq">Sequence number, one per control period.</field>
       <field type="uint8_t" name="n">Number of joints.</field>
-      <field type="double[9]" name="q_des" units="rad">Desired joint positions.</field>
-      <field type="double[9]" name="qd_des" units="rad/s">Desired joint velocities.</field>
-      <field type="double[9]" name="qdd_des" units="rad/s/s">Desired joint accelerations.</field>
+      <field type="float[9]" name="q_des" units="rad">Desired joint positions (float32: 2.4e-7 rad at 3 rad, finer than any encoder; docs/link.md).</field>
+      <field type="float[9]" name="qd_des" units="rad/s">Desired joint velocities.</field>
+      <field type="float[9]" name="qdd_des" units="rad/s/s">Desired joint accelerations.</field>
     </message>
     <message id="53701" name="ARM_JOINT_STATE">
       <description>Measured joint state and the commanded torques of one cycle.</description>

@@ -81,8 +81,11 @@ from tvude_mav import (
     ARM_CMD_RESET,
     ARM_CMD_SET_CONTROLLER,
     ARM_SETPOINT_Q_DES,
+    ARM_SETPOINT_Q_DES_T,
     ARM_SETPOINT_QD_DES,
+    ARM_SETPOINT_QD_DES_T,
     ARM_SETPOINT_QDD_DES,
+    ARM_SETPOINT_QDD_DES_T,
     ARM_SETPOINT_SEQ,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_MODE_FLAG_SAFETY_ARMED,
@@ -104,13 +107,15 @@ FIFO = const(32)             # setpoints buffered (one consumed a cycle)
 FIFO_EMPTY = tvmav.FIFO_EMPTY
 FIFO_OUTSIDE = tvmav.FIFO_OUTSIDE
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
-C_D = const(100)             # ord("d")
 C_F = const(102)             # ord("f")
 C_I = const(73)              # ord("I")
-# a setpoint's q_des, qd_des, qdd_des: three arrays of the same length, back to back
+# a setpoint's q_des, qd_des, qdd_des: three arrays of the same length and wire type (the
+# dialect's: float32), back to back; tvmav.push converts them into the FIFO's doubles
 SP_STRIDE = ARM_SETPOINT_QD_DES - ARM_SETPOINT_Q_DES
 if ARM_SETPOINT_QDD_DES - ARM_SETPOINT_QD_DES != SP_STRIDE:
     raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des not evenly spaced")
+if not ARM_SETPOINT_Q_DES_T == ARM_SETPOINT_QD_DES_T == ARM_SETPOINT_QDD_DES_T:
+    raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des of different wire types")
 # STATUSTEXTs (severity WARNING) of a refused PARAM_SET; constants: nothing is formatted
 T_UNKNOWN = b"PARAM_SET refused: unknown id"
 T_RANGE = b"PARAM_SET refused: out of range"
@@ -156,7 +161,8 @@ class App:
         self.ring = array("d", [0.0] * (FIFO * 3 * n))
         self.seqs = array("i", [0] * FIFO)
         self.fifo = array("i", [0, 0, FIFO])
-        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, C_D, SP_STRIDE, 3, ARM_SETPOINT_SEQ, C_I))
+        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, ARM_SETPOINT_Q_DES_T, SP_STRIDE, 3,
+                                ARM_SETPOINT_SEQ, C_I))
         self.link.queue_into(self.fifo, self.ring, self.seqs, self.sp_layout)
         # where the link's datagrams come from: a socket the C drain reads itself (the
         # Teensy's), else the layer's link_recv (a bound method made once)

@@ -201,7 +201,12 @@ class App:
         # the hardware layer's per-cycle hooks, None where it has nothing to do there
         self.learn_peer = getattr(hw, "learn_peer", None)
         self.cycle_done = getattr(hw, "cycle_done", None)
-        self.core_step = self.control.ctl.step
+        # the core's step on the loop's buffers, bound once (Control.bind): TRACKING's on the
+        # setpoint in use, ARMED's and HOLD's on the position held
+        self.track_step = self.control.bind(self.q, self.qd, self.q_des, self.qd_des,
+                                            self.qdd_des, self.tau)
+        self.hold_step = self.control.bind(self.q, self.qd, self.hold, self.zero, self.zero,
+                                           self.tau)
         self.mem_at_start = 0
         self.allocated = 0
 
@@ -420,11 +425,12 @@ class App:
         s = self.state
         c = self.control
         tau = self.tau
-        if s == TRACKING:               # the core's step itself (Control.step's)
-            status = self.core_step(self.q, self.qd, self.q_des, self.qd_des, self.qdd_des, tau)
+        if s == TRACKING:               # the core's step itself (Control.step's), bound
+            status = self.track_step()
             c.status = status
         elif s == ARMED or s == HOLD:
-            status = c.step(self.q, self.qd, self.hold, self.zero, self.zero, tau)
+            status = self.hold_step()
+            c.status = status
         elif s == FAULT and not (self.reason & R_STOP):
             c.safe(self.q, self.qd, tau)
             return

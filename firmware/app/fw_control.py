@@ -52,6 +52,20 @@ class Control:
         self.status = self.ctl.step(q, qd, q_des, qd_des, qdd_des, tau)
         return self.status
 
+    def bind(self, q, qd, q_des, qd_des, qdd_des, tau):
+        """step() on these six buffers as a call without arguments, made once (the loop's:
+        six arguments from bytecode cost more than the C core's checks of them): the C
+        module's Controller.bind, else the portable step in a closure. Returns the status
+        (the caller keeps it in self.status)."""
+        if NATIVE:
+            return self.ctl.bind(q, qd, q_des, qd_des, qdd_des, tau)
+        ctl = self.ctl
+
+        def step():
+            return ctl.step(q, qd, q_des, qd_des, qdd_des, tau)
+
+        return step
+
     def safe(self, q, qd, tau):
         """The core's safe torques, clip(g(q) - kd qd, tau_max), latched until reset()."""
         self.status = self.ctl.step(q, qd, q, self.zero, self.nan, tau)

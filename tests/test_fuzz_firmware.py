@@ -27,10 +27,12 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context, event
 from tvude.host import mav
+from tvude.host.link import setpoint_on_wire
 
 N = 6
 Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]
 Q_DES = [0.12, 0.28, -0.2, 0.41, 0.02, 0.5]
+Q_DES_WIRE = setpoint_on_wire(Q_DES).tolist()   # as ARM_SETPOINT carries it (float32)
 FIFO = 32
 WRONG_KEY = bytes(range(1, 33))
 TS0 = mav.timestamp_now()
@@ -284,7 +286,7 @@ class Session:
         _event(f"accepted {a.name}")
         f = a.fields
         if a.name == "ARM_SETPOINT":
-            assert f["q_des"][:N] == Q_DES, "the generator signed a setpoint it should not"
+            assert f["q_des"][:N] == Q_DES_WIRE, "the generator signed a setpoint it should not"
             if len(self.fifo) >= FIFO:
                 self.model.counts["bad"] += 1   # the FIFO full: dropped
                 self.model.rejected += 1

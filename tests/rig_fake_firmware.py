@@ -6,7 +6,8 @@
 #   micropython rig_fake_firmware.py --lib CODEGEN_DIR/micropython --app firmware/app
 #       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
 # The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
-# its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib).
+# its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib), read frame by
+# frame (fw_link_reader, beside this script).
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
@@ -26,6 +27,7 @@ sys.path.insert(0, arg("--app", "."))
 from array import array  # noqa: E402
 
 import fw_link  # noqa: E402
+import fw_link_reader  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
 import tvude_mav as mavdef  # noqa: E402
@@ -110,7 +112,7 @@ diag = [array("d", [0.0] * N) for _ in range(3)]
 def drain_link():
     global have_setpoint, enable_pending, state
     while True:
-        kind = mav.next(io)
+        kind = fw_link_reader.next_frame(mav, io)
         if kind == fw_link.NONE:
             return
         if kind == fw_link.SETPOINT:

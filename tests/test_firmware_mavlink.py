@@ -2,10 +2,10 @@
 the C module tvmav) against pymavlink (mavgen's module of the same dialect): the frames the
 firmware sends are byte-identical to pymavlink's for the same message, sequence number, key,
 link id and timestamp; pymavlink's frames are read back by the firmware, and unsigned,
-forged and replayed ones are refused and counted, frame by frame (Link.next) and through the
-loop's drain (tvmav.drain: setpoints queued in the FIFO on the way). In the real unix
-firmware build, and with the Python stand-in of the C module (fw_tvmav) under the plain
-interpreter."""
+forged and replayed ones are refused and counted, frame by frame (tests/fw_link_reader.py, the
+reference) and through the loop's drain (tvmav.drain: setpoints queued in the FIFO on the
+way). In the real unix firmware build, and with the Python stand-in of the C module
+(fw_tvmav) under the plain interpreter."""
 
 from __future__ import annotations
 
@@ -18,6 +18,9 @@ from pathlib import Path
 import pytest
 from fw_fixtures import firmware, robot_and_params, skip_unless
 from tvude.host import mav
+from tvude.host.link import setpoint_on_wire
+
+READER = Path(__file__).with_name("fw_link_reader.py")   # the frame-by-frame reference
 
 KEY = bytes(range(100, 132))
 TS = 123_456_789_012          # the firmware's first signing timestamp (10 µs units)
@@ -25,6 +28,7 @@ N = 6
 
 FIRMWARE_SIDE = """
 import fw_link
+from fw_link_reader import next_frame, setpoint_seq
 import tvude_mav as M
 from array import array
 class HW:
@@ -51,14 +55,14 @@ print('SENT', hw.sent[0].hex())
 kinds = []
 sp = array('d', [0.0] * 18)
 while True:
-    k = link.next(hw)
+    k = next_frame(link, hw)
     if k == fw_link.NONE: break
     kinds.append(k)
     if k == fw_link.SETPOINT:
         for part, at in enumerate((M.ARM_SETPOINT_Q_DES, M.ARM_SETPOINT_QD_DES,
                                    M.ARM_SETPOINT_QDD_DES)):
             fw_link.tvmav.getf(link.pay, at, sp, 6 * part, 6, M.ARM_SETPOINT_Q_DES_T)
-        print('SETPOINT', link.setpoint_seq(), bytes(sp).hex())
+        print('SETPOINT', setpoint_seq(link), bytes(sp).hex())
     if k == fw_link.COMMAND:
         print('COMMAND', link.command(), link.command_arg())
 print('KINDS', ' '.join(str(k) for k in kinds))
@@ -112,8 +116,9 @@ def expected_sent() -> bytes:
 
 
 def incoming() -> tuple[list[bytes], list[float]]:
-    """Host frames: a signed setpoint and command, that command again, an unsigned command, a
-    forged one, the setpoint replayed, an unsigned HEARTBEAT (a watcher's: OTHER, not the
+    """Host frames, and the setpoint's values as the firmware must hold them (float32 on the
+    wire, `setpoint_on_wire`): a signed setpoint and command, that command again, an unsigned
+    command, a forged one, the setpoint replayed, an unsigned HEARTBEAT (a watcher's: OTHER, not the
     host's, not refused); then a signed setpoint of 5 joints
     (the firmware has 6), a signed command for another system, and a datagram that is not
     MAVLink 2."""
@@ -135,7 +140,7 @@ def incoming() -> tuple[list[bytes], list[float]]:
               _pack(mav.encoder(bytes(32)), cmd), sp,
               _pack(mav.encoder(None), m.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)),
               _pack(host, five), _pack(host, elsewhere), b"\xfe\x09\x00garbage"]
-    return frames, values
+    return frames, setpoint_on_wire(values).tolist()
 
 
 def _script(frames) -> str:
@@ -171,6 +176,7 @@ def test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks(tmp_path):
     frames, values = incoming()
     script = tmp_path / "codec.py"
     script.write_text(_script(frames))
+    shutil.copyfile(READER, tmp_path / READER.name)
     out = subprocess.run([str(firmware("unix") / "micropython"), str(script)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -192,6 +198,7 @@ def test_the_python_stand_in_of_the_c_module_gives_the_same_frames(tmp_path):
     write_firmware_modules(robot, params, stability_settings(robot), run)
     frames, values = incoming()
     (run / "codec.py").write_text(_script(frames))
+    shutil.copyfile(READER, run / READER.name)
     out = subprocess.run([plain, "codec.py"], capture_output=True, text=True, timeout=60,
                          cwd=run)
     assert out.returncode == 0, out.stdout + out.stderr

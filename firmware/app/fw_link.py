@@ -1,11 +1,14 @@
 """The host link over MAVLink 2 (codegen/dialect/tvude_arm.xml; docs/link.md).
 
-Frames in: `next()` takes one frame at a time from the datagram it last read and says what it
-was (SETPOINT, COMMAND, PARAM_SET, PARAM_READ, PARAM_LIST, HEARTBEAT, BAD, OTHER, NONE); its
-payload is then in self.pay, zero-extended to the message's whole length (MAVLink 2 trims
-trailing zeros). ARM_SETPOINT, COMMAND_LONG and PARAM_SET must be signed: unsigned, wrongly
-signed and replayed ones are refused and counted here. Frames out are queued in self.tx, signed
-with the same key, and leave in one datagram per cycle (`flush`).
+Frames in: `drain()` (one C call, tvmav.drain) reads datagrams and takes their frames until one
+needs the application, and says what it was (COMMAND, PARAM_SET, PARAM_READ, PARAM_LIST, a
+signed HEARTBEAT, BAD, NONFINITE, NONE); setpoints are queued into the FIFO on the way
+(`queue_into`). The payload of the frame returned is in self.pay, zero-extended to the
+message's whole length (MAVLink 2 trims trailing zeros). ARM_SETPOINT, COMMAND_LONG and
+PARAM_SET must be signed: unsigned, wrongly signed and replayed ones are refused and counted in
+self.ls. (A frame-by-frame reader, the drain's reference, is the tests': tests/fw_link_reader.py.)
+Frames out are queued in self.tx, signed with the same key, and leave in one datagram per cycle
+(`flush`).
 
 The layouts are generated (tvude_mav.py); the CRC, SHA-256 signing, the replay table and the
 number conversions are the C module `tvmav`, so nothing here makes a float or allocates. A frame
@@ -20,7 +23,6 @@ from micropython import const
 from tvude_mav import (
     ARM_JOINT_STATE_TIME_USEC,
     ARM_SETPOINT_N,
-    ARM_SETPOINT_SEQ,
     COMMAND_LONG_COMMAND,
     COMMAND_LONG_PARAM1,
     COMMAND_LONG_TARGET_SYSTEM,
@@ -176,7 +178,7 @@ class Link:
         # the datagram in rx (its length, where its next frame starts), the frames refused
         # (unsigned, signature, replay, bad), the sender of the last frame returned
         self.ls = array("i", [0] * 8)
-        self.pay = bytearray(PAY_LEN)   # the payload of the frame `next` returned
+        self.pay = bytearray(PAY_LEN)   # the payload of the frame drain() returned
         self.reads = _read_table(n)
         self.ctx = None     # drain()'s buffers (queue_into)
         self.tx = bytearray(TX_LEN)
@@ -225,48 +227,6 @@ class Link:
         (COMMAND, PARAM_*, a signed HEARTBEAT; BAD: refused, counted; NONFINITE). `src`: the
         hardware layer's link_source, a socket or its link_recv."""
         return tvmav.drain(src, self.ctx)
-
-    def next(self, hw):
-        """The next frame (a datagram is read when the last is used up): its kind. A setpoint
-        is left in self.pay (drain() queues it instead)."""
-        ls = self.ls
-        at = ls[LS_RX_AT]
-        if at >= ls[LS_RX_N]:
-            got = hw.link_recv(self.rx)
-            ls[LS_RX_N] = got or 0
-            ls[LS_RX_AT] = at = 0
-            if not got:
-                return NONE
-            if got > RX_LEN:             # longer than the buffer: not read, dropped
-                ls[LS_RX_N] = 0
-                ls[LS_BAD] += 1
-                return BAD
-        r = tvmav.take(self.st, self.rx, at, ls[LS_RX_N], self.pay, self.reads)
-        ls[LS_RX_AT] = at + (r >> 8)
-        kind = r & 0xFF
-        if kind == SETPOINT:
-            return SETPOINT
-        if kind < 16:
-            if kind == HEARTBEAT and not self.rx[at + 2] & 1:
-                return OTHER             # an unsigned one (a ground station watching) is not
-                                         # the host's: it must not keep the host watchdog fed
-            if kind != OTHER:
-                ls[LS_SYSID] = self.rx[at + 5]
-                ls[LS_COMPID] = self.rx[at + 6]
-            return kind
-        verdict = kind >> 4              # refused: counted
-        if verdict == REPLAY:
-            ls[LS_REPLAY] += 1
-        elif verdict == UNSIGNED:
-            ls[LS_UNSIGNED] += 1
-        elif verdict == BAD_SIGNATURE or verdict == NO_KEY:   # NO_KEY: signed, and no key set
-            ls[LS_SIGNATURE] += 1
-        else:                            # BAD_CRC, MISMATCH (a setpoint not of n joints), or
-            ls[LS_BAD] += 1              # NOT_FRAME (not MAVLink 2: the rest is dropped)
-        return BAD
-
-    def setpoint_seq(self):
-        return tvmav.get(self.pay, ARM_SETPOINT_SEQ, C_I) & SEQ_MASK
 
     def command(self):
         return tvmav.get(self.pay, COMMAND_LONG_COMMAND, C_H)

@@ -153,3 +153,61 @@ print('LAST', c.mean, c.jitter, c.max_exec, c.overruns, c.nominal)
     mean, jitter, max_exec, overruns, nominal = map(int, out["LAST"].split())
     assert nominal == 1000 and max_exec == 40 and overruns == 7 and jitter >= 300
     assert 990 < mean < 1020
+
+
+def test_statistics_time_the_cycle_from_tick_to_done_themselves(micropython):
+    """done() without an argument: the time since tick(), read from ticks_us by Stats itself
+    (the C type and its Python twin alike): a cycle that busy-waits 3 ms takes ≥ 3 ms, and
+    one right after its tick far less."""
+    script = """
+import fw_stats, tvude, time
+for name, s in (('C', tvude.Stats(1000, fw_stats.WINDOW)), ('PY', fw_stats.PyStats(1000))):
+    s.tick(1000, 0)
+    t = time.ticks_us()
+    while time.ticks_diff(time.ticks_us(), t) < 3000:
+        pass
+    s.done()
+    slow = s.max_exec
+    s.tick(2000, 0)
+    s.done()
+    print(name, slow, s.max_exec, time.ticks_diff(time.ticks_us(), t))
+"""
+    out = _run(micropython, script)
+    for name in ("C", "PY"):
+        slow, kept, waited = map(int, out[name].split())
+        assert 3000 <= slow <= waited and kept == slow, out
+
+
+def test_pop_from_a_bound_context_is_pop_with_six_arguments(micropython):
+    """tvmav.pop(ctx, bounded), ctx = (fifo, ring, seqs, dst, lo, hi), as the loop calls it,
+    against pop(fifo, ring, seqs, dst, lo or None, hi); the C module and its Python twin."""
+    script = """
+import tvmav, fw_tvmav
+from array import array
+lo = array('d', [-1.0, -1.0]); hi = array('d', [1.0, 1.0])
+def fifo_of(rows):
+    ring = array('d', [x for r in rows for x in r]); seqs = array('i', range(10, 10 + len(rows)))
+    return array('i', [0, len(rows), len(rows)]), ring, seqs
+rows = [(0.5, 0.25, 7.0, 8.0), (0.5, 1.5, 7.0, 8.0), (-0.5, 0.0, 1.0, 2.0)]
+for name, m in (('C', tvmav), ('PY', fw_tvmav)):
+    got = []
+    for bounded in (True, False, True, True):
+        a = fifo_of(rows); b = fifo_of(rows)
+        dst_a = array('d', [0.0] * 4); dst_b = array('d', [0.0] * 4)
+        ctx = (a[0], a[1], a[2], dst_a, lo, hi)
+        for _ in range(4):
+            ra = m.pop(ctx, bounded)
+            rb = m.pop(b[0], b[1], b[2], dst_b, lo if bounded else None, hi)
+            got.append((ra, rb, list(dst_a) == list(dst_b), list(a[0]) == list(b[0])))
+            if ra == m.FIFO_OUTSIDE:
+                m.pop(ctx, False); m.pop(b[0], b[1], b[2], dst_b, None, None)
+    print(name, ' '.join('%d,%d,%d,%d' % g for g in got))
+"""
+    out = _run(micropython, script)
+    for name in ("C", "PY"):
+        got = [tuple(int(x) for x in g.split(",")) for g in out[name].split()]
+        assert all(ra == rb and same_dst and same_fifo for ra, rb, same_dst, same_fifo in got)
+        firsts = [g[0] for g in got[0:4]]
+        assert firsts == [10, -2, 12, -1], out     # the second row outside the bounds
+        assert [g[0] for g in got[4:8]] == [10, 11, 12, -1], out   # unbounded: all taken
+    assert out["C"] == out["PY"]

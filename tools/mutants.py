@@ -297,6 +297,39 @@ MUTANTS: tuple[Mutant, ...] = (
       "return max(int(least), math.ceil(seconds * rate - EPS))",
       "return max(int(least), round(seconds * rate))",
       ("tests/test_watchdog.py::test_the_values_at_250_1000_and_2000_hz",)),
+    # -- issue 12: the cycle's cuts (float32 setpoints, the bound step, pop's context, the
+    # statistics' own clock); the firmware ones rebuild the unix firmware
+    M("setpoint-not-rounded-as-the-wire-carries-it", "host/link.py",
+      "return np.asarray(values, dtype=float).astype(SETPOINT_WIRE).astype(float)",
+      "return np.asarray(values, dtype=float)",
+      ("tests/test_link_setpoint_wire.py::"
+       "test_send_setpoint_puts_on_the_wire_what_setpoint_on_wire_says",)),
+    M("bound-step-reads-tau-as-the-velocity-setpoint", "firmware/usermod/modtvude.c",
+      "memcpy(self->buf, args + 1, sizeof self->buf);",
+      "memcpy(self->buf, args + 1, sizeof self->buf);\n    self->buf[3] = args[6];",
+      ("tests/test_firmware_bound_step.py::"
+       "test_the_bound_step_gives_the_unbound_steps_torques_bit_for_bit",)),
+    M("portable-bound-step-drops-the-position-setpoint", "firmware/app/fw_control.py",
+      "return ctl.step(q, qd, q_des, qd_des, qdd_des, tau)",
+      "return ctl.step(q, qd, qd_des, qd_des, qdd_des, tau)",
+      ("tests/test_firmware_rig.py::"
+       "test_without_the_c_module_the_portable_step_runs_the_same_loop",)),
+    M("pop-context-never-checks-the-joint-limits", "firmware/mavmod/modtvmav.c",
+      "if (!mp_obj_is_true(args[1])) {", "if (1) {",
+      ("tests/test_firmware_frames.py::"
+       "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
+    M("python-pop-context-bounds-inverted", "firmware/app/fw_tvmav.py",
+      "        if not bounded:\n            lo = None", "        if bounded:\n            lo = None",
+      ("tests/test_firmware_frames.py::"
+       "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
+    M("stats-done-times-nothing", "firmware/usermod/modtvude.c",
+      ": tvude_ticks_diff(mp_hal_ticks_us(), self->begun);", ": 0;",
+      ("tests/test_firmware_frames.py::"
+       "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),
+    M("python-stats-done-times-nothing", "firmware/app/fw_stats.py",
+      "exec_us = ticks_diff(ticks_us(), self.begun)", "exec_us = 0",
+      ("tests/test_firmware_frames.py::"
+       "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),
 )
 
 

@@ -28,7 +28,6 @@ computed from a frozen position.
 
 import gc
 from array import array
-from time import ticks_diff, ticks_us
 
 import micropython
 import tvude_params as prm
@@ -74,7 +73,13 @@ from fw_states import (
 )
 from fw_stats import Stats
 from micropython import const
-from tvude_bus import FEEDBACK_CYCLES, FEEDBACK_LOST_CYCLES, HOST_LOST_CYCLES, SETPOINT_CYCLES
+from tvude_bus import (
+    FEEDBACK_CYCLES,
+    FEEDBACK_LOST_CYCLES,
+    HOST_LOST_CYCLES,
+    SETPOINT_CYCLES,
+    pack_cmd_all,
+)
 from tvude_mav import (
     ARM_CMD_COMPLIANT,
     ARM_CMD_HOLD,
@@ -125,6 +130,7 @@ T_CORE = b"PARAM_SET refused by the core's check"
 T_COMPLIANT = b"PARAM_SET refused: compliant reaction on"
 
 
+STEP_FAILED = SAFE | BAD_INPUT | BAD_OUTPUT   # a step's status: the core gave safe torques
 heap_lock = micropython.heap_lock
 heap_unlock = micropython.heap_unlock
 PARAM_COUNT = prm.COUNT
@@ -170,6 +176,8 @@ class App:
         self.link_ctx = self.link.ctx
         self.q_min = prm.Q_MIN           # the joint limits, looked up once
         self.q_max = prm.Q_MAX
+        # pop's six buffers in one tuple (the loop's pop(ctx, bounded): two arguments)
+        self.pop_ctx = (self.fifo, self.ring, self.seqs, self.sp, self.q_min, self.q_max)
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
         # before the compliant reaction
         # (memoryviews: an array's own slice store allocates a slice object)
@@ -437,7 +445,7 @@ class App:
         else:
             tau[:] = self.zero
             return
-        if status & (SAFE | BAD_INPUT | BAD_OUTPUT):
+        if status & STEP_FAILED:
             self._fault(R_NONFINITE)  # the core already gave its safe torques
 
     def _heartbeat(self):
@@ -451,8 +459,8 @@ class App:
     # The hot path keeps its objects in locals and calls a method only where the work is
     # (on this port a bytecode call costs ~740 M7 instructions, an attribute ~150).
     def cycle_once(self):
-        """One control cycle after the tick (the frames of the cycle already dispatched)."""
-        t0 = ticks_us()
+        """One control cycle after the tick (the frames of the cycle already dispatched;
+        the statistics' tick taken: its time runs from there to stats.done())."""
         drives = self.drives
         if drives.pending:               # frames left to unpack (no C router)
             drives.take()
@@ -469,10 +477,10 @@ class App:
         kind = drain(self.link_src, self.link_ctx)
         if kind != NONE:
             self._link_frames(kind)
-        # one setpoint from the FIFO (self._take_setpoint, inline)
+        # one setpoint from the FIFO (self._take_setpoint, inline), within the joint limits
+        # when it is to be applied
         s = self.state
-        seq = pop(self.fifo, self.ring, self.seqs, self.sp,
-                  self.q_min if s == TRACKING or s == ARMED else None, self.q_max)
+        seq = pop(self.pop_ctx, s == TRACKING or s == ARMED)
         if seq >= 0:
             self.seq = seq
             self.sp_age = 0
@@ -480,10 +488,19 @@ class App:
         elif seq != FIFO_EMPTY:
             self._took(seq)
         self._supervise()
-        self._torques()
+        tau = self.tau
+        if self.state == TRACKING:       # _torques' first case inline: the bound step
+            status = self.track_step()
+            self.control.status = status
+            if status & STEP_FAILED:
+                self._fault(R_NONFINITE)  # the core already gave its safe torques
+        else:
+            self._torques()
         hw = self.hw
         k = hw.k                         # the tick's number (the rig's cycle k)
-        drives.send_torques(self.tau, k & 0xFF)
+        # the commands (drives.send_torques, inline): packed by the codec, handed over at once
+        pack_cmd_all(drives.cmd_all, tau, k & 0xFF)
+        drives.send_all(drives.bus_of, drives.cmd_id, drives.cmd_of)
         link = self.link
         cycle = self.cycle
         if cycle % TELEMETRY_DECIMATION == 0:
@@ -500,7 +517,7 @@ class App:
             link.flush(hw)
         if self.cycle_done is not None:
             self.cycle_done()
-        self.stats.done(ticks_diff(ticks_us(), t0))
+        self.stats.done()
         routed[R_SEEN] = 0               # drives.new_cycle() (its events: _supervise)
         self.events = 0
         self.cycle = (cycle + 1) & SEQ_MASK

@@ -2,12 +2,14 @@
 
 period: mean tick-to-tick interval over the last full window of WINDOW cycles (the running
 mean until the first window ends); jitter: the largest |period - nominal| seen since start;
-max_exec: the longest cycle (tick to commands sent) since start; overruns: ticks missed.
-With the firmware's C module, Stats is its tvude.Stats: the same arithmetic without bytecode
-(two calls a cycle); the class here defines it, and runs without the module.
+max_exec: the longest cycle (from tick() to done(): the tick to the commands sent, the
+telemetry and the statistics; its clock, ticks_us, read by Stats itself) since start;
+overruns: ticks missed. With the firmware's C module, Stats is its tvude.Stats: the same
+arithmetic without bytecode (two calls a cycle); the class here defines it, and runs without
+the module.
 """
 
-from time import ticks_diff
+from time import ticks_diff, ticks_us
 
 from micropython import const
 
@@ -25,9 +27,12 @@ class PyStats:
         self.jitter = 0
         self.max_exec = 0
         self.overruns = 0
+        self.begun = 0
 
     def tick(self, t_us, missed):
-        """At the start of a cycle: its tick time and how many ticks were missed before it."""
+        """At the start of a cycle: its tick time and how many ticks were missed before it;
+        the cycle's own time starts now."""
+        self.begun = ticks_us()
         if self.started:
             dt = ticks_diff(t_us, self.last)
             self.sum += dt
@@ -47,8 +52,10 @@ class PyStats:
         self.last = t_us
         self.overruns += missed
 
-    def done(self, exec_us):
-        """At the end of a cycle: how long it took."""
+    def done(self, exec_us=None):
+        """At the end of a cycle: how long it took since tick() (or `exec_us`, given)."""
+        if exec_us is None:
+            exec_us = ticks_diff(ticks_us(), self.begun)
         if exec_us > self.max_exec:
             self.max_exec = exec_us
 

@@ -134,7 +134,16 @@ def push(fifo, ring, seqs, pay, layout):
     return FIFO_OK
 
 
-def pop(fifo, ring, seqs, dst, lo, hi):
+def pop(fifo, ring, seqs=None, dst=None, lo=None, hi=None):
+    """As the C module's: pop(fifo, ring, seqs, dst, lo, hi), or pop(ctx, bounded) with
+    ctx = (fifo, ring, seqs, dst, lo, hi)."""
+    if seqs is None:
+        ctx, bounded = fifo, ring
+        if len(ctx) != 6:
+            raise ValueError("pop context")
+        fifo, ring, seqs, dst, lo, hi = ctx
+        if not bounded:
+            lo = None
     if fifo[1] <= 0:
         return FIFO_EMPTY
     i = fifo[0]

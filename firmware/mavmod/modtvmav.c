@@ -547,9 +547,27 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_push_obj, 5, 5, tvmav_push);
 // pop(fifo, ring, seqs, dst, lo, hi) -> the sequence number of the oldest slot, copied into dst
 // (len(dst) doubles) and taken off; FIFO_EMPTY; or, with bounds (lo, hi: array('d'); None for
 // none), FIFO_OUTSIDE when one of its first len(lo) values is outside [lo, hi] (or not
-// finite): it is then left queued (the caller holds first, then pops it without bounds)
+// finite): it is then left queued (the caller holds first, then pops it without bounds).
+// pop(ctx, bounded): the same with the six in a tuple made once, ctx = (fifo, ring, seqs, dst,
+// lo, hi), the bounds applied if `bounded` is true (the loop's call: two arguments to load
+// from bytecode, not six)
 static mp_obj_t tvmav_pop(size_t n_args, const mp_obj_t *args) {
-    (void)n_args;
+    mp_obj_t six[6];
+    if (n_args == 2) {
+        size_t clen;
+        mp_obj_t *ctx;
+        mp_obj_get_array(args[0], &clen, &ctx);   // a tuple or list, else TypeError
+        if (clen != 6) {
+            mp_raise_ValueError(MP_ERROR_TEXT("pop context"));
+        }
+        memcpy(six, ctx, sizeof six);
+        if (!mp_obj_is_true(args[1])) {
+            six[4] = mp_const_none;
+        }
+        args = six;
+    } else if (n_args != 6) {
+        mp_raise_TypeError(MP_ERROR_TEXT("pop: 2 or 6 arguments"));
+    }
     size_t flen, rlen, slen, dlen;
     int32_t *fifo = ints_of(args[0], &flen);
     const double *ring = doubles_of(args[1], &rlen, MP_BUFFER_READ);
@@ -583,7 +601,7 @@ static mp_obj_t tvmav_pop(size_t n_args, const mp_obj_t *args) {
     fifo[1] -= 1;
     return MP_OBJ_NEW_SMALL_INT(seqs[i]);
 }
-static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_pop_obj, 6, 6, tvmav_pop);
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_pop_obj, 2, 6, tvmav_pop);
 
 // --- signing state ---------------------------------------------------------------------------
 static uint8_t *state_of(mp_obj_t st_in) {

@@ -11,6 +11,7 @@
 // step allocates no heap memory and can run from a hard timer callback.
 #include <string.h>
 
+#include "py/mphal.h"
 #include "py/obj.h"
 #include "py/runtime.h"
 #include "py/smallint.h"
@@ -581,8 +582,15 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_send_all_obj, 4, 4, tvude_send_
 typedef struct _tvude_stats_obj_t {
     mp_obj_base_t base;
     mp_int_t nominal, window, last, sum, count, mean, jitter, max_exec, overruns;
+    mp_uint_t begun;   // mp_hal_ticks_us() at the last tick: done()'s start
     bool started;
 } tvude_stats_obj_t;
+
+// time.ticks_diff(a, b) of two ticks_us values
+static mp_int_t tvude_ticks_diff(mp_uint_t a, mp_uint_t b) {
+    return ((a - b + MICROPY_PY_TIME_TICKS_PERIOD / 2) & (MICROPY_PY_TIME_TICKS_PERIOD - 1))
+           - MICROPY_PY_TIME_TICKS_PERIOD / 2;
+}
 
 // a // b as Python's (floor), b > 0
 static mp_int_t tvude_floor_div(mp_int_t a, mp_int_t b) {
@@ -600,19 +608,21 @@ static mp_obj_t tvude_stats_make_new(const mp_obj_type_t *type, size_t n_args, s
         mp_raise_ValueError(MP_ERROR_TEXT("window < 1"));
     }
     self->last = self->sum = self->count = self->mean = 0;
+    self->begun = 0;
     self->jitter = self->max_exec = self->overruns = 0;
     self->started = false;
     return MP_OBJ_FROM_PTR(self);
 }
 
-// tick(t_us, missed): at the start of a cycle, its tick time (ticks_us) and the ticks missed
+// tick(t_us, missed): at the start of a cycle, its tick time (the layer's tick_us) and the
+// ticks missed; the cycle's own time starts here (the clock read in C: done())
 static mp_obj_t tvude_stats_tick(mp_obj_t self_in, mp_obj_t t_in, mp_obj_t missed_in) {
     tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);
+    self->begun = mp_hal_ticks_us();
     mp_int_t t = mp_obj_get_int(t_in), missed = mp_obj_get_int(missed_in);
     if (self->started) {
         // time.ticks_diff(t, last)
-        mp_int_t dt = (((mp_uint_t)t - (mp_uint_t)self->last + MICROPY_PY_TIME_TICKS_PERIOD / 2)
-            & (MICROPY_PY_TIME_TICKS_PERIOD - 1)) - MICROPY_PY_TIME_TICKS_PERIOD / 2;
+        mp_int_t dt = tvude_ticks_diff((mp_uint_t)t, (mp_uint_t)self->last);
         mp_int_t dev = dt - self->nominal * (1 + missed);
         self->sum += dt;
         self->count += 1;
@@ -637,16 +647,19 @@ static mp_obj_t tvude_stats_tick(mp_obj_t self_in, mp_obj_t t_in, mp_obj_t misse
 }
 static MP_DEFINE_CONST_FUN_OBJ_3(tvude_stats_tick_obj, tvude_stats_tick);
 
-// done(exec_us): at the end of a cycle, how long it took
-static mp_obj_t tvude_stats_done(mp_obj_t self_in, mp_obj_t exec_in) {
-    tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    mp_int_t e = mp_obj_get_int(exec_in);
+// done(): at the end of a cycle, how long it took since tick() (ticks_us, read here: from
+// bytecode two clock reads and a ticks_diff cost ~900 M7 instructions a cycle); done(exec_us):
+// that time given
+static mp_obj_t tvude_stats_done(size_t n_args, const mp_obj_t *args) {
+    tvude_stats_obj_t *self = MP_OBJ_TO_PTR(args[0]);
+    mp_int_t e = n_args > 1 ? mp_obj_get_int(args[1])
+        : tvude_ticks_diff(mp_hal_ticks_us(), self->begun);
     if (e > self->max_exec) {
         self->max_exec = e;
     }
     return mp_const_none;
 }
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_stats_done_obj, tvude_stats_done);
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_stats_done_obj, 1, 2, tvude_stats_done);
 
 static void tvude_stats_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
     tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);

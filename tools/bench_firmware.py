@@ -17,7 +17,8 @@ every frame the run hands over (and R more for the drain's part) when it is cons
 that the cycle only copies one in, as a driver would; the run checks that none ran out and
 none was refused. Measured twice: telemetry every 10th cycle as on the Teensy (the headline
 numbers), and every cycle as in the rig. The core's step alone is timed the
-same way in the same run: `ctl.step(...)` from Python minus an empty loop.
+same way in the same run: `ctl.step(...)` from Python minus an empty loop, and the loop's
+bound step (`Controller.bind`'s, called without arguments).
 """
 
 from __future__ import annotations
@@ -63,6 +64,12 @@ s1 = time.ticks_us()
 for i in range(R):
     pass
 s2 = time.ticks_us()
+bound = app.track_step
+b0 = time.ticks_us()
+for i in range(R):
+    bound()
+b1 = time.ticks_us()
+print('BOUND', time.ticks_diff(b1, b0) - time.ticks_diff(s2, s1), R)
 import micropython, tvude_bus
 d = app.drives
 fb_id, fb = hw.frames[0]
@@ -139,6 +146,7 @@ def measure(elf: Path, n: int, cycles: int, reps: int) -> dict:
     if not m:
         raise RuntimeError(out)
     loop_us, c, step_us, r, state = map(int, m.groups())
+    bound_us, bound_r = map(int, re.search(r"BOUND (-?\d+) (\d+)", out).groups())
     summary = next(x for x in out.splitlines() if x.startswith("tvude-fw:"))
     parts = {}
     for line in out.splitlines():
@@ -164,6 +172,7 @@ def measure(elf: Path, n: int, cycles: int, reps: int) -> dict:
         "clock_hz": CLOCK_HZ,
         "core_step_instructions": round(step),
         "core_step_share_of_cycle": round(step / loop, 3),
+        "core_step_bound_instructions": round(bound_us * 1000 / bound_r),
         "cycle_covers": "CAN unpack (hw_sim frames), link drain (a signed setpoint: CRC, "
                         "SHA-256 signature and replay checked, copied into the FIFO), "
                         "supervision, step (C module), CAN pack + send, statistics, "

@@ -319,7 +319,8 @@ MUTANTS: tuple[Mutant, ...] = (
       ("tests/test_firmware_frames.py::"
        "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
     M("python-pop-context-bounds-inverted", "firmware/app/fw_tvmav.py",
-      "        if not bounded:\n            lo = None", "        if bounded:\n            lo = None",
+      "        if not bounded:\n            lo = None",
+      "        if bounded:\n            lo = None",
       ("tests/test_firmware_frames.py::"
        "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
     M("stats-done-times-nothing", "firmware/usermod/modtvude.c",

@@ -28,7 +28,6 @@ computed from a frozen position.
 
 import gc
 from array import array
-from time import ticks_diff, ticks_us
 
 import micropython
 import tvude_params as prm
@@ -74,15 +73,24 @@ from fw_states import (
 )
 from fw_stats import Stats
 from micropython import const
-from tvude_bus import FEEDBACK_CYCLES, FEEDBACK_LOST_CYCLES, HOST_LOST_CYCLES, SETPOINT_CYCLES
+from tvude_bus import (
+    FEEDBACK_CYCLES,
+    FEEDBACK_LOST_CYCLES,
+    HOST_LOST_CYCLES,
+    SETPOINT_CYCLES,
+    pack_cmd_all,
+)
 from tvude_mav import (
     ARM_CMD_COMPLIANT,
     ARM_CMD_HOLD,
     ARM_CMD_RESET,
     ARM_CMD_SET_CONTROLLER,
     ARM_SETPOINT_Q_DES,
+    ARM_SETPOINT_Q_DES_T,
     ARM_SETPOINT_QD_DES,
+    ARM_SETPOINT_QD_DES_T,
     ARM_SETPOINT_QDD_DES,
+    ARM_SETPOINT_QDD_DES_T,
     ARM_SETPOINT_SEQ,
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_MODE_FLAG_SAFETY_ARMED,
@@ -104,13 +112,15 @@ FIFO = const(32)             # setpoints buffered (one consumed a cycle)
 FIFO_EMPTY = tvmav.FIFO_EMPTY
 FIFO_OUTSIDE = tvmav.FIFO_OUTSIDE
 PARAMS_PER_CYCLE = const(4)  # PARAM_VALUEs a cycle while a list is streamed
-C_D = const(100)             # ord("d")
 C_F = const(102)             # ord("f")
 C_I = const(73)              # ord("I")
-# a setpoint's q_des, qd_des, qdd_des: three arrays of the same length, back to back
+# a setpoint's q_des, qd_des, qdd_des: three arrays of the same length and wire type (the
+# dialect's: float32), back to back; tvmav.push converts them into the FIFO's doubles
 SP_STRIDE = ARM_SETPOINT_QD_DES - ARM_SETPOINT_Q_DES
 if ARM_SETPOINT_QDD_DES - ARM_SETPOINT_QD_DES != SP_STRIDE:
     raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des not evenly spaced")
+if not ARM_SETPOINT_Q_DES_T == ARM_SETPOINT_QD_DES_T == ARM_SETPOINT_QDD_DES_T:
+    raise ImportError("ARM_SETPOINT: q_des, qd_des, qdd_des of different wire types")
 # STATUSTEXTs (severity WARNING) of a refused PARAM_SET; constants: nothing is formatted
 T_UNKNOWN = b"PARAM_SET refused: unknown id"
 T_RANGE = b"PARAM_SET refused: out of range"
@@ -120,6 +130,7 @@ T_CORE = b"PARAM_SET refused by the core's check"
 T_COMPLIANT = b"PARAM_SET refused: compliant reaction on"
 
 
+STEP_FAILED = SAFE | BAD_INPUT | BAD_OUTPUT   # a step's status: the core gave safe torques
 heap_lock = micropython.heap_lock
 heap_unlock = micropython.heap_unlock
 PARAM_COUNT = prm.COUNT
@@ -156,7 +167,8 @@ class App:
         self.ring = array("d", [0.0] * (FIFO * 3 * n))
         self.seqs = array("i", [0] * FIFO)
         self.fifo = array("i", [0, 0, FIFO])
-        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, C_D, SP_STRIDE, 3, ARM_SETPOINT_SEQ, C_I))
+        self.sp_layout = bytes((ARM_SETPOINT_Q_DES, n, ARM_SETPOINT_Q_DES_T, SP_STRIDE, 3,
+                                ARM_SETPOINT_SEQ, C_I))
         self.link.queue_into(self.fifo, self.ring, self.seqs, self.sp_layout)
         # where the link's datagrams come from: a socket the C drain reads itself (the
         # Teensy's), else the layer's link_recv (a bound method made once)
@@ -164,6 +176,8 @@ class App:
         self.link_ctx = self.link.ctx
         self.q_min = prm.Q_MIN           # the joint limits, looked up once
         self.q_max = prm.Q_MAX
+        # pop's six buffers in one tuple (the loop's pop(ctx, bounded): two arguments)
+        self.pop_ctx = (self.fifo, self.ring, self.seqs, self.sp, self.q_min, self.q_max)
         # the PARAM table: the core's flat vector, a candidate for PARAM_SET, the values
         # before the compliant reaction
         # (memoryviews: an array's own slice store allocates a slice object)
@@ -195,7 +209,12 @@ class App:
         # the hardware layer's per-cycle hooks, None where it has nothing to do there
         self.learn_peer = getattr(hw, "learn_peer", None)
         self.cycle_done = getattr(hw, "cycle_done", None)
-        self.core_step = self.control.ctl.step
+        # the core's step on the loop's buffers, bound once (Control.bind): TRACKING's on the
+        # setpoint in use, ARMED's and HOLD's on the position held
+        self.track_step = self.control.bind(self.q, self.qd, self.q_des, self.qd_des,
+                                            self.qdd_des, self.tau)
+        self.hold_step = self.control.bind(self.q, self.qd, self.hold, self.zero, self.zero,
+                                           self.tau)
         self.mem_at_start = 0
         self.allocated = 0
 
@@ -414,18 +433,19 @@ class App:
         s = self.state
         c = self.control
         tau = self.tau
-        if s == TRACKING:               # the core's step itself (Control.step's)
-            status = self.core_step(self.q, self.qd, self.q_des, self.qd_des, self.qdd_des, tau)
+        if s == TRACKING:               # the core's step itself (Control.step's), bound
+            status = self.track_step()
             c.status = status
         elif s == ARMED or s == HOLD:
-            status = c.step(self.q, self.qd, self.hold, self.zero, self.zero, tau)
+            status = self.hold_step()
+            c.status = status
         elif s == FAULT and not (self.reason & R_STOP):
             c.safe(self.q, self.qd, tau)
             return
         else:
             tau[:] = self.zero
             return
-        if status & (SAFE | BAD_INPUT | BAD_OUTPUT):
+        if status & STEP_FAILED:
             self._fault(R_NONFINITE)  # the core already gave its safe torques
 
     def _heartbeat(self):
@@ -439,8 +459,8 @@ class App:
     # The hot path keeps its objects in locals and calls a method only where the work is
     # (on this port a bytecode call costs ~740 M7 instructions, an attribute ~150).
     def cycle_once(self):
-        """One control cycle after the tick (the frames of the cycle already dispatched)."""
-        t0 = ticks_us()
+        """One control cycle after the tick (the frames of the cycle already dispatched;
+        the statistics' tick taken: its time runs from there to stats.done())."""
         drives = self.drives
         if drives.pending:               # frames left to unpack (no C router)
             drives.take()
@@ -457,10 +477,10 @@ class App:
         kind = drain(self.link_src, self.link_ctx)
         if kind != NONE:
             self._link_frames(kind)
-        # one setpoint from the FIFO (self._take_setpoint, inline)
+        # one setpoint from the FIFO (self._take_setpoint, inline), within the joint limits
+        # when it is to be applied
         s = self.state
-        seq = pop(self.fifo, self.ring, self.seqs, self.sp,
-                  self.q_min if s == TRACKING or s == ARMED else None, self.q_max)
+        seq = pop(self.pop_ctx, s == TRACKING or s == ARMED)
         if seq >= 0:
             self.seq = seq
             self.sp_age = 0
@@ -468,10 +488,19 @@ class App:
         elif seq != FIFO_EMPTY:
             self._took(seq)
         self._supervise()
-        self._torques()
+        tau = self.tau
+        if self.state == TRACKING:       # _torques' first case inline: the bound step
+            status = self.track_step()
+            self.control.status = status
+            if status & STEP_FAILED:
+                self._fault(R_NONFINITE)  # the core already gave its safe torques
+        else:
+            self._torques()
         hw = self.hw
         k = hw.k                         # the tick's number (the rig's cycle k)
-        drives.send_torques(self.tau, k & 0xFF)
+        # the commands (drives.send_torques, inline): packed by the codec, handed over at once
+        pack_cmd_all(drives.cmd_all, tau, k & 0xFF)
+        drives.send_all(drives.bus_of, drives.cmd_id, drives.cmd_of)
         link = self.link
         cycle = self.cycle
         if cycle % TELEMETRY_DECIMATION == 0:
@@ -488,7 +517,7 @@ class App:
             link.flush(hw)
         if self.cycle_done is not None:
             self.cycle_done()
-        self.stats.done(ticks_diff(ticks_us(), t0))
+        self.stats.done()
         routed[R_SEEN] = 0               # drives.new_cycle() (its events: _supervise)
         self.events = 0
         self.cycle = (cycle + 1) & SEQ_MASK

@@ -4,12 +4,14 @@
 //   ctl = tvude.Controller()                       # default parameters, TvUDE mode
 //   q = array.array('d', [0.0] * tvude.N) ...       # 'f' for a single-precision core
 //   status = ctl.step(q, qd, q_des, qd_des, qdd_des, tau)   # fills tau, allocates nothing
+//   step = ctl.bind(q, qd, q_des, qd_des, qdd_des, tau)     # once; then status = step()
 //
 // The context (tvude_ctx) lives inside the object: allocated once when the object is made,
 // never in the control loop. Buffers are read and written in place (buffer protocol), so a
 // step allocates no heap memory and can run from a hard timer callback.
 #include <string.h>
 
+#include "py/mphal.h"
 #include "py/obj.h"
 #include "py/runtime.h"
 #include "py/smallint.h"
@@ -65,6 +67,47 @@ static mp_obj_t tvude_controller_step(size_t n_args, const mp_obj_t *args) {
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_controller_step_obj, 7, 7,
     tvude_controller_step);
 
+// bind(q, qd, q_des, qd_des, qdd_des, tau) -> a Step: calling it, step() with no arguments,
+// is step(q, qd, q_des, qd_des, qdd_des, tau) on these six buffers (each checked again at
+// every call, as step checks them: a buffer's type and length, in C). From bytecode, six
+// arguments cost the loop ~1 700 M7 instructions a cycle before the core runs; a call of a
+// bound Step loads none. Made once at start-up (it allocates), called in the loop (it does not).
+typedef struct _tvude_step_obj_t {
+    mp_obj_base_t base;
+    tvude_controller_obj_t *ctl;
+    mp_obj_t buf[6];        // q, qd, q_des, qd_des, qdd_des, tau: kept alive by this object
+} tvude_step_obj_t;
+
+static mp_obj_t tvude_step_call(mp_obj_t self_in, size_t n_args, size_t n_kw,
+    const mp_obj_t *args) {
+    (void)args;
+    mp_arg_check_num(n_args, n_kw, 0, 0, false);
+    tvude_step_obj_t *self = MP_OBJ_TO_PTR(self_in);
+    mp_obj_t call[7] = { MP_OBJ_FROM_PTR(self->ctl) };
+    memcpy(call + 1, self->buf, sizeof self->buf);
+    return tvude_controller_step(7, call);
+}
+
+static MP_DEFINE_CONST_OBJ_TYPE(
+    tvude_type_Step,
+    MP_QSTR_Step,
+    MP_TYPE_FLAG_NONE,
+    call, tvude_step_call
+    );
+
+static mp_obj_t tvude_controller_bind(size_t n_args, const mp_obj_t *args) {
+    (void)n_args; // always 7: checked by MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN
+    for (size_t i = 0; i < 6; ++i) {   // refused now rather than at the first step
+        tvude_buffer(args[1 + i], TVUDE_N, i == 5 ? MP_BUFFER_WRITE : MP_BUFFER_READ);
+    }
+    tvude_step_obj_t *self = mp_obj_malloc(tvude_step_obj_t, &tvude_type_Step);
+    self->ctl = MP_OBJ_TO_PTR(args[0]);
+    memcpy(self->buf, args + 1, sizeof self->buf);
+    return MP_OBJ_FROM_PTR(self);
+}
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_controller_bind_obj, 7, 7,
+    tvude_controller_bind);
+
 // set_params(p) -> 0, or -(1 + index of the first bad value)
 static mp_obj_t tvude_controller_set_params(mp_obj_t self_in, mp_obj_t p_in) {
     tvude_controller_obj_t *self = MP_OBJ_TO_PTR(self_in);
@@ -110,6 +153,7 @@ static MP_DEFINE_CONST_FUN_OBJ_2(tvude_controller_diagnostics_obj, tvude_control
 
 static const mp_rom_map_elem_t tvude_controller_locals_dict_table[] = {
     { MP_ROM_QSTR(MP_QSTR_step), MP_ROM_PTR(&tvude_controller_step_obj) },
+    { MP_ROM_QSTR(MP_QSTR_bind), MP_ROM_PTR(&tvude_controller_bind_obj) },
     { MP_ROM_QSTR(MP_QSTR_set_params), MP_ROM_PTR(&tvude_controller_set_params_obj) },
     { MP_ROM_QSTR(MP_QSTR_get_params), MP_ROM_PTR(&tvude_controller_get_params_obj) },
     { MP_ROM_QSTR(MP_QSTR_set_mode), MP_ROM_PTR(&tvude_controller_set_mode_obj) },
@@ -538,8 +582,15 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_send_all_obj, 4, 4, tvude_send_
 typedef struct _tvude_stats_obj_t {
     mp_obj_base_t base;
     mp_int_t nominal, window, last, sum, count, mean, jitter, max_exec, overruns;
+    mp_uint_t begun;   // mp_hal_ticks_us() at the last tick: done()'s start
     bool started;
 } tvude_stats_obj_t;
+
+// time.ticks_diff(a, b) of two ticks_us values
+static mp_int_t tvude_ticks_diff(mp_uint_t a, mp_uint_t b) {
+    return ((a - b + MICROPY_PY_TIME_TICKS_PERIOD / 2) & (MICROPY_PY_TIME_TICKS_PERIOD - 1))
+           - MICROPY_PY_TIME_TICKS_PERIOD / 2;
+}
 
 // a // b as Python's (floor), b > 0
 static mp_int_t tvude_floor_div(mp_int_t a, mp_int_t b) {
@@ -557,19 +608,21 @@ static mp_obj_t tvude_stats_make_new(const mp_obj_type_t *type, size_t n_args, s
         mp_raise_ValueError(MP_ERROR_TEXT("window < 1"));
     }
     self->last = self->sum = self->count = self->mean = 0;
+    self->begun = 0;
     self->jitter = self->max_exec = self->overruns = 0;
     self->started = false;
     return MP_OBJ_FROM_PTR(self);
 }
 
-// tick(t_us, missed): at the start of a cycle, its tick time (ticks_us) and the ticks missed
+// tick(t_us, missed): at the start of a cycle, its tick time (the layer's tick_us) and the
+// ticks missed; the cycle's own time starts here (the clock read in C: done())
 static mp_obj_t tvude_stats_tick(mp_obj_t self_in, mp_obj_t t_in, mp_obj_t missed_in) {
     tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);
+    self->begun = mp_hal_ticks_us();
     mp_int_t t = mp_obj_get_int(t_in), missed = mp_obj_get_int(missed_in);
     if (self->started) {
         // time.ticks_diff(t, last)
-        mp_int_t dt = (((mp_uint_t)t - (mp_uint_t)self->last + MICROPY_PY_TIME_TICKS_PERIOD / 2)
-            & (MICROPY_PY_TIME_TICKS_PERIOD - 1)) - MICROPY_PY_TIME_TICKS_PERIOD / 2;
+        mp_int_t dt = tvude_ticks_diff((mp_uint_t)t, (mp_uint_t)self->last);
         mp_int_t dev = dt - self->nominal * (1 + missed);
         self->sum += dt;
         self->count += 1;
@@ -594,16 +647,19 @@ static mp_obj_t tvude_stats_tick(mp_obj_t self_in, mp_obj_t t_in, mp_obj_t misse
 }
 static MP_DEFINE_CONST_FUN_OBJ_3(tvude_stats_tick_obj, tvude_stats_tick);
 
-// done(exec_us): at the end of a cycle, how long it took
-static mp_obj_t tvude_stats_done(mp_obj_t self_in, mp_obj_t exec_in) {
-    tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    mp_int_t e = mp_obj_get_int(exec_in);
+// done(): at the end of a cycle, how long it took since tick() (ticks_us, read here: from
+// bytecode two clock reads and a ticks_diff cost ~900 M7 instructions a cycle); done(exec_us):
+// that time given
+static mp_obj_t tvude_stats_done(size_t n_args, const mp_obj_t *args) {
+    tvude_stats_obj_t *self = MP_OBJ_TO_PTR(args[0]);
+    mp_int_t e = n_args > 1 ? mp_obj_get_int(args[1])
+        : tvude_ticks_diff(mp_hal_ticks_us(), self->begun);
     if (e > self->max_exec) {
         self->max_exec = e;
     }
     return mp_const_none;
 }
-static MP_DEFINE_CONST_FUN_OBJ_2(tvude_stats_done_obj, tvude_stats_done);
+static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_stats_done_obj, 1, 2, tvude_stats_done);
 
 static void tvude_stats_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
     tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);

@@ -79,18 +79,25 @@ def _size(loop: Loop) -> int:
 
 def _step(loop: Loop, s: np.ndarray, gamma: float) -> np.ndarray:
     """One sample of the linear loop: state s → next state (the layout of `_size`)."""
+    return _sample(loop, s, gamma)[0]
+
+
+def _sample(loop: Loop, s: np.ndarray, gamma: float, noise: float = 0.0
+            ) -> tuple[np.ndarray, float]:
+    """One sample: (next state, the d̂ computed in it); `noise` is added to the measured
+    position (the encoder's error), not to the plant's."""
     T, d = loop.T, loop.delay
     mu = gamma / T
     x, v, q_prev, v_f, P_f, P_prev, tau_f, tau_prev = s[:8]
     hist = s[8:].reshape(d, 2) if d else np.zeros((0, 2))
-    q_m = x
+    q_m = x + noise
     v_f = v_f + loop.alpha * ((q_m - q_prev) / T - v_f)
     newest = np.array([q_m, v_f])
     seen = np.vstack([newest, hist])  # seen[i]: the measurement of i samples ago
     e, ed = seen[d]
     if loop.law == "pd":
         u = -loop.kp_per_kd * mu * e - mu * ed
-        P_f_n = P_n = tau_f_n = 0.0  # the estimator does not run: its states stay at rest
+        P_f_n = P_n = tau_f_n = d_hat = 0.0  # no estimator: its states stay at rest
     else:
         x_k = T / loop.k
         one_minus_a = -math.expm1(-x_k)
@@ -107,6 +114,18 @@ def _step(loop: Loop, s: np.ndarray, gamma: float) -> np.ndarray:
     out[:8] = (x + T * v + 0.5 * T * T * u, v + T * u, q_m, v_f, P_f_n, P_n, tau_f_n, u)
     if d:
         out[8:] = seen[:d].ravel()
+    return out, float(d_hat)
+
+
+def measurement_step_response(loop: Loop, gamma: float, steps: int) -> np.ndarray:
+    """The d̂ (per unit inertia, N·m per kg·m² and per rad) of the mode's loop at rest, over
+    `steps` samples after its measured position steps by one unit and stays there: what one
+    encoder count does to d̂ through the sensor, the controller and the UDE's filters, the
+    plant moving as the torque it causes makes it (linear: scale by the count)."""
+    s = np.zeros(_size(loop))
+    out = np.empty(steps)
+    for j in range(steps):
+        s, out[j] = _sample(loop, s, gamma, 1.0)
     return out
 
 

@@ -528,6 +528,7 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
 
+    from .collision_calibration import bench_calibration
     from .cosim import Event, Setpoints
     from .experiments import run_setup
     from .plant import PlantFMU
@@ -545,8 +546,11 @@ def run_cell(bench, fault: Fault | None, controller: str, firmware_cmd, baseline
     plant_params = dict(plant_params, **_plant_overrides(robot, f))
     t0 = float(sp.t[k0])
     events = list(events) + [Event(t0 + dt, name, value) for dt, name, value in f.events]
-    sup = Supervisor(Limits.of(robot), supervisor_config(
-        robot.config.sections.get("supervisor")), rate=s.rate) if supervise else None
+    cfg = supervisor_config(robot.config.sections.get("supervisor"))
+    sup = Supervisor(Limits.of(robot), cfg, rate=s.rate, collision_calibration=
+                     bench_calibration(bench, controller, cfg.collision.lowpass,
+                                       plant_params.get("encoder_resolution"))
+                     ) if supervise else None
     defn = bus_definition(robot, s.rate)
     clip = None
     if f.bus.get("saturate"):

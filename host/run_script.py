@@ -314,7 +314,10 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
         lines.append(line)
         _say(f"tvude run: {line}")
 
-    sup = sv.Supervisor(sv.Limits.of(robot), cfg, rate=rate, log=log)
+    from .collision_calibration import robot_calibration
+
+    sup = sv.Supervisor(sv.Limits.of(robot), cfg, rate=rate, log=log, collision_calibration=
+                        robot_calibration(robot, rate, opts.controller, cfg.collision.lowpass))
     samples = Samples(n)
     status = "done"
     tracking = False             # the firmware has applied a setpoint of ours

@@ -62,14 +62,18 @@ class CollisionSettings:
     residual r = d̂ − LP(d̂) (first-order low-pass, `lowpass` s): what is new in d̂;
     normal level σ = EWMA of |r| (`adapt` s), updated only while no alarm is pending and with
     |r| clipped at the threshold, so a collision does not raise its own bar;
-    threshold = max(floor_fraction · τ_max, factor · σ) per joint;
-    alarm when |r| > threshold on any joint for `confirm` samples running."""
+    threshold = max(floor_fraction · τ_max · step gain, the encoders' noise floor, factor · σ)
+    per joint (the floor is a jump of d, seen through the UDE's filter: the step gain and the
+    noise floor are derived from the loop, host/collision_calibration.py);
+    alarm when |r| > threshold on any joint for `confirm_time` s running, at least `confirm`
+    samples (one bad sample is not a collision): max(confirm, ⌈confirm_time · rate⌉)."""
 
     lowpass: float = 0.02
     adapt: float = 0.5
     factor: float = 8.0
     floor_fraction: float = 0.35
-    confirm: int = 3
+    confirm: int = 2
+    confirm_time: float = 0.003
 
 
 @dataclass(frozen=True)
@@ -126,22 +130,31 @@ def _numbers(table: dict, default, where: str) -> dict:
 class CollisionDetector:
     """The d̂-jump detector of CollisionSettings, sample by sample (`update`), per joint."""
 
-    def __init__(self, tau_max, settings: CollisionSettings = CollisionSettings()):
+    def __init__(self, tau_max, settings: CollisionSettings = CollisionSettings(),
+                 calibration=None):
         self.s = settings
-        self.floor = settings.floor_fraction * np.asarray(tau_max, dtype=float)
+        gain = 1.0 if calibration is None else calibration.step_gain
+        self.floor = settings.floor_fraction * gain * np.asarray(tau_max, dtype=float)
+        if calibration is not None and calibration.noise_floor is not None:
+            self.floor = np.maximum(self.floor, calibration.noise_floor)
         self.lp: np.ndarray | None = None
         self.sigma = np.zeros_like(self.floor)
         self.count = 0
+        self.confirm = settings.confirm
         self.residual = np.zeros_like(self.floor)
 
     @property
     def threshold(self) -> np.ndarray:
         return np.maximum(self.floor, self.s.factor * self.sigma)
 
+    def confirm_samples(self, dt: float) -> int:
+        """Samples running over the threshold that confirm an alarm at the sample time `dt`."""
+        return max(int(self.s.confirm), math.ceil(self.s.confirm_time / dt - 1e-9))
+
     def update(self, d_hat, dt: float) -> bool:
         """One sample of d̂, `dt` s after the last; True while an alarm is confirmed."""
         self.update_batch(np.asarray(d_hat, dtype=float)[None, :], dt)
-        return self.count >= self.s.confirm
+        return self.count >= self.confirm
 
     def update_batch(self, D: np.ndarray, dt: float) -> int:
         """Samples of d̂ (K, n), `dt` s apart: the row where an alarm is first confirmed (or
@@ -163,7 +176,8 @@ class CollisionDetector:
         if quiet.any():
             b = dt / (self.s.adapt + dt)
             self.sigma = ewma(np.minimum(R[quiet], thr), b, self.sigma)[-1].copy()
-        alarm = np.flatnonzero(runs >= self.s.confirm)
+        self.confirm = self.confirm_samples(dt)
+        alarm = np.flatnonzero(runs >= self.confirm)
         k = int(alarm[0]) if alarm.size else -1
         self.residual = R[k] if k >= 0 else R[-1]
         return k
@@ -208,16 +222,16 @@ BATCH = 10   # rows a detector sees at once offline: what the live loop gets per
 
 def detect_collisions(d_hat: np.ndarray, dt: float, tau_max,
                       settings: CollisionSettings = CollisionSettings(),
-                      batch: int = BATCH) -> list[int]:
+                      batch: int = BATCH, calibration=None) -> list[int]:
     """The sample indices where an alarm starts, over a recorded run (K, n) of d̂, fed to
     the detector `batch` rows at a time as the live loop does."""
-    det = CollisionDetector(tau_max, settings)
+    det = CollisionDetector(tau_max, settings, calibration)
     starts, up = [], False
     for b in range(0, len(d_hat), batch):
         k = det.update_batch(d_hat[b:b + batch], dt)
         if k >= 0 and not up:
             starts.append(b + k)
-        up = det.count >= settings.confirm
+        up = det.count >= det.confirm
     return starts
 
 
@@ -260,10 +274,11 @@ class Supervisor:
     run, or None. The caller carries out the trip's reaction (run_script.py)."""
 
     def __init__(self, limits: Limits, config: SupervisorConfig = SupervisorConfig(),
-                 rate: float = 1000.0, log=None):
+                 rate: float = 1000.0, log=None, collision_calibration=None):
         self.lim, self.cfg, self.T = limits, config, 1.0 / rate
         self.decel = limits.qd_max / config.stop_time
-        self.collision = CollisionDetector(limits.tau_max, config.collision)
+        self.collision = CollisionDetector(limits.tau_max, config.collision,
+                                           collision_calibration)
         self.state = IDLE
         self.transitions: list[Transition] = []
         self.trip: Trip | None = None

@@ -71,7 +71,7 @@ class CollisionSettings:
     lowpass: float = 0.02
     adapt: float = 0.5
     factor: float = 8.0
-    floor_fraction: float = 0.35
+    floor_fraction: float = 0.6
     confirm: int = 2
     confirm_time: float = 0.003
 

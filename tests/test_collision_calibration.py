@@ -66,7 +66,7 @@ def test_confirmation_is_a_time_not_a_count(rate, samples):
     assert det.confirm_samples(1.0 / rate) == samples
     for _ in range(int(rate)):
         det.update([0.0], 1.0 / rate)
-    alarms = [det.update([8.0], 1.0 / rate) for _ in range(samples + 1)]
+    alarms = [det.update([20.0], 1.0 / rate) for _ in range(samples + 1)]
     assert alarms == [False] * (samples - 1) + [True, True]
 
 

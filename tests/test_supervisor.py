@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from tvude.codegen.errors import ModelError
+from tvude.host.collision_calibration import bench_calibration
 from tvude.host.supervisor import (
     COMPLIANT,
     FW_HOLD,
@@ -18,6 +19,7 @@ from tvude.host.supervisor import (
     RUNNING,
     STOPPING,
     CollisionDetector,
+    CollisionSettings,
     Limits,
     Supervisor,
     SupervisorConfig,
@@ -158,11 +160,12 @@ def test_detector_threshold_adapts_and_has_a_floor():
     rng = np.random.default_rng(0)
     for _ in range(3000):   # a noisy d̂: the normal level rises, the floor still holds
         det.update(rng.normal(0, 0.05, 1), 1e-3)
-    assert det.threshold[0] == pytest.approx(3.5)   # floor 0.35 * 10
+    floor = CollisionSettings().floor_fraction * 10.0   # no calibration: a step gain of 1
+    assert det.threshold[0] == pytest.approx(floor)
     det2 = CollisionDetector([10.0])
     for _ in range(3000):
-        det2.update(rng.normal(0, 1.0, 1), 1e-3)
-    assert det2.threshold[0] > 3.5   # a rough motion: the adaptive term above the floor
+        det2.update(rng.normal(0, 2.0, 1), 1e-3)
+    assert det2.threshold[0] > floor   # a rough motion: the adaptive term above the floor
     alarms = [det.update([8.0], 1e-3) for _ in range(5)]
     assert alarms == [False, False, True, True, True]
 
@@ -180,7 +183,7 @@ def test_a_one_sample_spike_is_no_collision_and_confirm_samples_are():
         det.update_batch(np.zeros((10, 1)), 1e-3)
     push = np.zeros((20, 1))
     push[5:] = 8.0
-    assert det.update_batch(push, 1e-3) == 5 + det.s.confirm - 1
+    assert det.update_batch(push, 1e-3) == 5 + det.confirm_samples(1e-3) - 1
 
 
 def test_a_collision_does_not_raise_its_own_bar():
@@ -191,7 +194,7 @@ def test_a_collision_does_not_raise_its_own_bar():
     for _ in range(300):   # a rough motion: the adaptive term above the floor
         det.update_batch(rng.normal(0, 1.0, (10, 1)), 1e-3)
     before = det.threshold[0]
-    assert before > 3.5
+    assert before > CollisionSettings().floor_fraction * 10.0   # above the floor
     for _ in range(20):    # a 200 ms push far above it
         det.update_batch(rng.normal(0, 1.0, (10, 1)) + 30.0, 1e-3)
     for _ in range(30):
@@ -222,8 +225,10 @@ def test_no_false_alarm_over_the_experiments(bench, default_arm):
         for c in ("tvude", "ude", "pd"):
             run = run_one(bench, sc, c)
             d_hat = run.signals["d_hat"]
-            assert detect_collisions(d_hat, 1e-3, default_arm.tau_max) == [], (sc, c)
-            det = CollisionDetector(default_arm.tau_max)
+            cal = bench_calibration(bench, c, CollisionSettings().lowpass)
+            assert detect_collisions(d_hat, 1e-3, default_arm.tau_max,
+                                     calibration=cal) == [], (sc, c)
+            det = CollisionDetector(default_arm.tau_max, calibration=cal)
             for row in d_hat:
                 det.update(row, 1e-3)
                 worst = max(worst, float((det.residual / det.threshold).max()))
@@ -248,7 +253,9 @@ def test_tip_impulse_is_detected_in_time(bench, default_arm, controller):
         run = simulate(bench.lib, plant, controller, sp, bench.params_for(controller).vector,
                        events)
     run = _drop_settle(run, settle, s.settle)
-    alarms = detect_collisions(run.signals["d_hat"], 1e-3, default_arm.tau_max)
+    alarms = detect_collisions(run.signals["d_hat"], 1e-3, default_arm.tau_max,
+                               calibration=bench_calibration(bench, controller,
+                                                             CollisionSettings().lowpass))
     k0 = int(round(1.5e3))
     assert alarms and alarms[0] >= k0, alarms   # nothing before the impulse
     delay = (alarms[0] - k0) * 1e-3

@@ -378,6 +378,63 @@ def derive_gains(robot: Robot, s: StabilitySettings, base: ControllerParams | No
     return p
 
 
+@dataclass(frozen=True)
+class PDStiffness:
+    """PD's stiffest design at the margins of `s` (`stiffest_pd`): K_p/K_d = `ratio`, the
+    mode's velocity gain γ = T K_d/M and the stiffness T² K_p/M = ratio · T · γ; against
+    the derivation's K_p = η K_d (`eta_gamma` at the ratio η): `gain` times stiffer."""
+
+    ratio: float
+    gamma: float
+    eta: float
+    eta_gamma: float
+
+    @property
+    def stiffness(self) -> float:
+        return self.ratio * self.gamma
+
+    @property
+    def gain(self) -> float:
+        return self.stiffness / (self.eta * self.eta_gamma)
+
+
+def _pd_gamma(s: StabilitySettings, ratio: float) -> float:
+    """The largest PD γ at K_p/K_d = ratio within both margins, 0 if none: the gain margin
+    (γ ≤ margin · γ_c at the delay) and a step of delay more (stable for every γ' ≤ γ: a
+    lighter mode, a payload, is at a lower γ, and a high ratio is unstable at low gains
+    with delay)."""
+    from .stability import spectral_radius
+
+    loop = Loop(T=s.T, delay=s.delay, velocity_filter=s.velocity_filter, law="pd",
+                kp_per_kd=ratio)
+    later = replace(loop, delay=s.delay + 1)
+    g = min(s.margin * critical_gamma(loop, tol=1e-4), critical_gamma(later, tol=1e-4))
+    if g <= 0 or any(spectral_radius(later, x) >= 1.0 for x in np.geomspace(1e-3, g, 24)):
+        return 0.0
+    return g
+
+
+def stiffest_pd(s: StabilitySettings, eta: float) -> PDStiffness:
+    """The ratio K_p/K_d that makes PD stiffest (T² K_p/M largest: the error Δg/K_p of a
+    load the model lacks is smallest) within the gain margin and a step of delay margin, by
+    a geometric grid then golden-section refinement on ratio · γ(ratio)."""
+    ratios = np.geomspace(1.0, 0.5 / s.T, 48)
+    stiff = [r * _pd_gamma(s, r) for r in ratios]
+    i = int(np.argmax(stiff))
+    lo, hi = ratios[max(i - 1, 0)], ratios[min(i + 1, len(ratios) - 1)]
+    phi = (math.sqrt(5) - 1) / 2
+    for _ in range(30):
+        a, b = hi - phi * (hi - lo), lo + phi * (hi - lo)
+        if a * _pd_gamma(s, a) >= b * _pd_gamma(s, b):
+            hi = b
+        else:
+            lo = a
+    r = 0.5 * (lo + hi)
+    eta_loop = Loop(T=s.T, delay=s.delay, velocity_filter=s.velocity_filter, law="pd",
+                    kp_per_kd=eta)
+    return PDStiffness(float(r), _pd_gamma(s, r), eta, s.margin * critical_gamma(eta_loop))
+
+
 def _given(robot: Robot, key: str) -> bool:
     return key in robot.config.sections.get("controller", {})
 

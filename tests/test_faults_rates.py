@@ -1,5 +1,5 @@
 """The fault matrix away from 1 kHz, through the rig (the real firmware built for the rate):
-a bounded subset, TvUDE, at 250 Hz and at 2000 Hz. Each would have failed before the bounds
+a bounded subset, TvUDE, at 250, 500 and 2000 Hz. Each would have failed before the bounds
 were derived from the rate (codegen/watchdog.py) and the faults sized from them:
 
   250 Hz   can_loss_burst  FEEDBACK_MS = 3 ms, the drives' 10 ms timeout and the 6 ms burst all
@@ -14,6 +14,10 @@ were derived from the rate (codegen/watchdog.py) and the faults sized from them:
            torque_saturation  the drives clip below what the motion needs (before: at 60 % of
                            τ_max, which the motion never reached): the clip acts, the joint
                            falls behind, the tracking watch holds, and the clip holds the arm
+           quantisation    12-bit counts made the UDE's d̂ jump past the collision floor: a
+                           false collision. Now the floor has the counts' noise floor: track
+  500 Hz   collision       the push's residual peaked below a floor fixed for 1 kHz: the
+                           tracking watch held first. Now the floor is a jump of d: compliant
 
 At 2000 Hz the default arm's three buses are too busy (at most 1261 Hz): it runs on six, a
 joint each. The runs after the fault are cut to what the reactions need, to keep this short
@@ -120,3 +124,21 @@ def test_torque_saturation_bites_and_holds_at_2000_hz():
     tau, applied = run.signals["tau"][k0:], run.signals["tau_drive"][k0:]
     clipped = np.abs(applied) < np.abs(tau) - 1e-3    # the drives gave less than commanded
     assert clipped.any(), "the clip never acted"
+
+
+def test_a_push_is_caught_before_the_tracking_bound_at_500_hz():
+    """The 40 N push: before, the collision watch's floor was a residual fixed for 1 kHz, and
+    at 500 Hz (the UDE's k 10 ms, not 6.9) the push's residual peaked at 0.95 of it: the
+    error reached e_max first and the cell held. The floor is now a jump of d seen through
+    the UDE's filter (host/collision_calibration.step_gain): compliant."""
+    cell, run, bench, defn = _cell(500.0, 0.3, "collision")
+    assert cell.reaction == "compliant", cell
+    assert "supervisor collision" in cell.detail
+
+
+def test_twelve_bit_counts_are_no_collision_at_2000_hz():
+    """12-bit encoders at 2 kHz: a count over 0.5 ms made d̂ jump past the old floor, a false
+    collision. The threshold's noise floor is now derived from the count and the rate
+    (host/collision_calibration.quantisation_floor): track."""
+    cell, run, bench, defn = _cell(2000.0, 0.3, "quantisation")
+    assert cell.reaction == "track", cell

@@ -274,7 +274,10 @@ def markdown(cells: list[Cell], settings: dict) -> str:
             out.append(text)
         rows.append(f"| {f} | " + " | ".join(out) + " |")
     ok = sum(c.ok for c in cells)
-    lines = [f"{ok} of {len(cells)} cells as expected; "
+    unjudged = [c for c in cells if c.reaction == "no reference"]
+    why = (f" ({len(unjudged)} of the others not judged: no reference, "
+           f"{', '.join(dict.fromkeys(c.controller for c in unjudged))})" if unjudged else "")
+    lines = [f"{ok} of {len(cells)} cells as expected{why}; "
              + ", ".join(f"{k} {v}" for k, v in settings.items() if not isinstance(v, dict)),
              "", *rows]
     return "\n".join(lines) + "\n"

@@ -418,7 +418,7 @@ def stiffest_pd(s: StabilitySettings, eta: float) -> PDStiffness:
     """The ratio K_p/K_d that makes PD stiffest (T² K_p/M largest: the error Δg/K_p of a
     load the model lacks is smallest) within the gain margin and a step of delay margin, by
     a geometric grid then golden-section refinement on ratio · γ(ratio)."""
-    ratios = np.geomspace(1.0, 0.5 / s.T, 48)
+    ratios = np.geomspace(1.0, 0.5 / s.T, 48)   # to 1/(2T): the PD zero at the Nyquist rate
     stiff = [r * _pd_gamma(s, r) for r in ratios]
     i = int(np.argmax(stiff))
     lo, hi = ratios[max(i - 1, 0)], ratios[min(i + 1, len(ratios) - 1)]

@@ -81,3 +81,17 @@ def test_the_saturation_clip_holds_the_arm_and_bites_the_motion(arm):
     over[5, 4] = clip[4] * 1.2
     assert sat.expectation("pd", {"tau": under}, 0, clip=clip) == "track"
     assert sat.expectation("pd", {"tau": over}, 0, clip=clip) == "hold"
+
+
+def test_the_summary_counts_the_cells_without_a_reference():
+    """A column whose fault-free run did not track is ✗ throughout (nothing to judge by),
+    and the summary says how many and whose, apart from the cells that failed."""
+    from tvude.host.faults import Cell, markdown
+
+    cells = [Cell("fault_free", "pd", "track", "held before", 0.15, [], False, 0),
+             Cell("bus_off", "pd", "fault", "no reference", 0.15, [], False, 0),
+             Cell("fault_free", "ude", "track", "track", 0.002, [], False, 0),
+             Cell("bus_off", "ude", "fault", "fault", 0.002, [], False, 0)]
+    first = markdown(cells, {}).splitlines()[0]
+    assert first.startswith("2 of 4 cells as expected (1 of the others not judged: no "
+                            "reference, pd)")

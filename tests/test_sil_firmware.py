@@ -4,10 +4,17 @@ generated bus codec frozen in), against the direct co-simulation of the same con
 plant and delay.
 
 Margin: per joint, RMS error within 2 % (+ 2 µrad), torque RMS within 2 % (+ 5 mN·m), the
-transient's recovery within 2 ms (or neither back in the band). What differs is only the DBC's
+transient's recovery within 2 control periods (counted in whole periods, or neither back in the
+band), each plus the direct co-simulation's own spread: how far its metric moves when the plan
+is moved by half the bus's position quantum either way. What differs is only the DBC's
 quantisation on the rig's bus (position 1 µrad, velocity 0.5 mrad/s, torque 1 mN·m); measured:
 ≤ 0.5 % on the RMS errors (free, TvUDE: 0.288/0.312/1.282 mrad on joints 2/3/5 against
-0.289/0.311/1.278).
+0.289/0.311/1.278). Why the spread: under stiction the transient is not continuous in its
+inputs — a joint that comes to rest sticks where it happens to stop, and its holding torque
+follows (the wrist: a plan moved by 1e-9 rad, far below any encoder, flips the torque RMS by
+3 %, tools/sil_transient_probe.py). The rig cannot be held closer to the co-simulation than
+the co-simulation is to itself under a change of the size the rig's quantisation makes; where
+the run is continuous the spread is ≈ 0 and the margin is the stated one.
 UDE: the firmware is built with TvUDE's gains (κ = κ_min); `run_sil` sets UDE's κ = κ_max
 (the co-simulation's fair comparison, `Bench.params_for`) through PARAM_SET before arming, so
 the rig's UDE is compared with the co-simulation's default UDE.
@@ -19,7 +26,9 @@ import functools
 
 import numpy as np
 import pytest
+import tvude.host.experiments as ex
 from fw_fixtures import firmware, robot_and_params, skip_unless
+from tvude.codegen.bus import bus_definition
 from tvude.host.experiments import Settings, prepare, run_experiment, run_one
 from tvude.host.metrics import metrics
 from tvude.host.rig import run_sil
@@ -44,7 +53,42 @@ def both(fw_cmd, tmp_path_factory):
     ref = run_experiment(robot, SCENARIOS, CONTROLLERS, Settings(), work / "cosim")
     sil = run_experiment(robot, SCENARIOS, CONTROLLERS, Settings(), work / "sil",
                          runner=functools.partial(run_sil, firmware_cmd=fw_cmd))
-    return ref, sil
+    half_quantum = bus_definition(robot, Settings().rate).scales["q_scale"] / 2
+    moved = [metrics(_moved_plan(robot, work / f"moved{i}", sign * half_quantum))
+             for i, sign in enumerate((1.0, -1.0))]
+    return ref, sil, _spread(metrics(ref), moved)
+
+
+def _moved_plan(robot, work, offset: float):
+    """The direct co-simulation with every planned position moved by `offset` rad."""
+    planned = ex.plan_setpoints
+
+    def moved(*args, **kwargs):
+        sp, messages = planned(*args, **kwargs)
+        return ex.Setpoints(sp.t, sp.q + offset, sp.qd, sp.qdd), messages
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ex, "plan_setpoints", moved)
+        return run_experiment(robot, SCENARIOS, CONTROLLERS, Settings(), work)
+
+
+def _spread(ref: dict, moved: list[dict]) -> dict:
+    """Per scenario, controller, joint and metric: the largest |moved − ref| (recovery in
+    whole periods; 0 where a run is not back in the band)."""
+    out = {}
+    for sc in SCENARIOS:
+        for c in CONTROLLERS:
+            for j, a in ref["scenarios"][sc][c]["joints"].items():
+                bs = [m["scenarios"][sc][c]["joints"][j] for m in moved]
+                d = {k: max(abs(b[k] - a[k]) for b in bs) for k in ("rms_e", "tau_rms")}
+                rec = [_periods(b["recovery_s"]) for b in bs] + [_periods(a["recovery_s"])]
+                d["recovery"] = 0 if None in rec else max(rec) - min(rec)
+                out[sc, c, j] = d
+    return out
+
+
+def _periods(t: float | None) -> int | None:
+    return None if t is None else round(t * Settings().rate)
 
 
 def test_the_firmware_has_the_gains_the_cosimulation_runs(tmp_path):
@@ -59,18 +103,20 @@ def test_the_firmware_has_the_gains_the_cosimulation_runs(tmp_path):
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_sil_with_the_real_firmware_tracks_the_cosimulation(both, scenario, controller):
-    ref, sil = (metrics(e)["scenarios"][scenario][controller] for e in both)
+    ref, sil = (metrics(e)["scenarios"][scenario][controller] for e in both[:2])
     run = both[1].runs[scenario][controller]
     assert run.meta["via"] == "sil"
     assert np.all(run.meta["fw_state"][-len(run.t):] == 3)   # TRACKING, every recorded cycle
     for j, a in ref["joints"].items():
-        b = sil["joints"][j]
-        assert abs(b["rms_e"] - a["rms_e"]) <= 0.02 * a["rms_e"] + 2e-6, (j, a, b)
-        assert abs(b["tau_rms"] - a["tau_rms"]) <= 0.02 * a["tau_rms"] + 5e-3, (j, a, b)
+        b, spread = sil["joints"][j], both[2][scenario, controller, j]
+        assert abs(b["rms_e"] - a["rms_e"]) <= 0.02 * a["rms_e"] + 2e-6 + spread["rms_e"], \
+            (j, a, b, spread)
+        assert abs(b["tau_rms"] - a["tau_rms"]) <= \
+            0.02 * a["tau_rms"] + 5e-3 + spread["tau_rms"], (j, a, b, spread)
         if scenario == "transient":   # None: not back in the band by the end (PD+FF)
-            ra, rb = a["recovery_s"], b["recovery_s"]
-            assert (ra is None) == (rb is None) and (ra is None or abs(rb - ra) <= 2e-3), \
-                (j, a, b)
+            ra, rb = _periods(a["recovery_s"]), _periods(b["recovery_s"])
+            assert (ra is None) == (rb is None) and \
+                (ra is None or abs(rb - ra) <= 2 + spread["recovery"]), (j, a, b, spread)
     assert sil["faults"] == ref["faults"] == 0
     # the drives applied the firmware's torques, quantised by the DBC (1 mN·m); the telemetry
     # (ARM_JOINT_STATE.tau) carries them as float32: half an ulp of |τ| besides

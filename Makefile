@@ -23,8 +23,11 @@ demo: $(VENV)/.demo
 	$(BIN)/tvude model info
 	$(BIN)/tvude experiment all --out out/experiments
 
+# two pytest-xdist workers, a test file each at a time (its module fixtures built once);
+# firmware images and the plant FMU are built once for both (tests/run_once.py)
+TEST_WORKERS ?= 2
 test: $(VENV)/.test
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 lint: $(VENV)/.test
 	$(BIN)/ruff check .

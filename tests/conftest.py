@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,6 +14,33 @@ from tvude.codegen.model import Robot, load_robot
 
 # the oracles the tests share with the benchmarks, and the Cortex-M7 harness, live in tools/
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+
+def pytest_configure(config):
+    """The controlling process (or a run without workers) makes the run's shared folder for
+    run_once.built_once; the xdist workers it starts inherit it through the environment."""
+    if not hasattr(config, "workerinput"):
+        from run_once import ENV
+
+        config._tvude_shared = tempfile.mkdtemp(prefix="tvude-tests-")
+        os.environ[ENV] = config._tvude_shared
+
+
+def pytest_unconfigure(config):
+    shared = getattr(config, "_tvude_shared", None)
+    if shared:
+        shutil.rmtree(shared, ignore_errors=True)
+
+
+# The slowest files, slowest first (measured: docs/testing.md). `make test` hands whole files
+# to its two workers in collection order (--dist loadfile), so these start first and the
+# short ones fill in at the end; only the order of files changes, never what a test runs.
+SLOW_FIRST = ()
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))   # stable
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,6 @@
-"""Firmware builds for the tests, made once per session (functools.cache) and reused across
-sessions through the builder's own cache under build/micropython/builds/: each is what
+"""Firmware builds for the tests, made once per test run (run_once.built_once: one build
+shared by the pytest-xdist workers) and reused across runs through the builder's own cache
+under build/micropython/builds/ (make rebuilds only what changed): each is what
 `tvude firmware build --board BOARD` makes for the default arm (its gains for the configured
 rate and delay, the generated bus codec frozen in)."""
 
@@ -8,10 +9,10 @@ from __future__ import annotations
 import functools
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import pytest
+from run_once import built_once
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCHIVES = ROOT.parent / "shared" / "micropython"
@@ -48,18 +49,22 @@ def robot_and_params():
 
 @functools.cache
 def firmware(board: str) -> Path:
-    """The default arm's firmware for `board`, built by `tvude firmware build` into a temporary
-    folder; {micropython | firmware.elf | firmware.hex} inside."""
+    """The default arm's firmware for `board`, built by `tvude firmware build` once per test
+    run (whichever worker asks first); {micropython | firmware.elf | firmware.hex} inside."""
+    skip_unless(board)
+    return built_once(f"fw-{board}", lambda d: cli_build(d / "out", ["--board", board])) / "out"
+
+
+def cli_build(out: Path, args: list[str]) -> Path:
+    """`tvude firmware build ARGS --out OUT`, its output kept for the error if it fails."""
     import contextlib
     import io
 
     from tvude.host.cli import main
 
-    skip_unless(board)
-    out = Path(tempfile.mkdtemp(prefix=f"tvude-fw-{board}-")) / "out"
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        code = main(["firmware", "build", "--board", board, "--out", str(out)])
+        code = main(["firmware", "build", *args, "--out", str(out)])
     if code != 0:
-        raise RuntimeError(f"tvude firmware build --board {board}: {err.getvalue()[-2000:]}")
+        raise RuntimeError(f"tvude firmware build {' '.join(args)}: {err.getvalue()[-2000:]}")
     return out

@@ -21,15 +21,11 @@ def nominal(robot) -> dict:
             "payload_attached": False}
 
 
-_BUILT: dict[int, object] = {}  # id(tmp_path_factory) -> path: one build per session
+def plant_fmu(tmp_path_factory=None):
+    """The default arm's plant FMU, built once per test run (shared by the xdist workers;
+    `tmp_path_factory` is no longer needed and kept for the callers)."""
+    from run_once import built_once
+    from tvude.fmu.package import build_fmu
 
-
-def plant_fmu(tmp_path_factory):
-    """The default arm's plant FMU, built once per session."""
-    key = id(tmp_path_factory)
-    if key not in _BUILT:
-        from tvude.fmu.package import build_fmu
-
-        _BUILT[key] = build_fmu(load_robot(),
-                                tmp_path_factory.mktemp("plant_fmu") / "plant.fmu")
-    return _BUILT[key]
+    return built_once("plant-fmu", lambda d: build_fmu(load_robot(), d / "plant.fmu")) \
+        / "plant.fmu"

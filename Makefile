@@ -27,7 +27,7 @@ demo: $(VENV)/.demo
 # firmware images and the plant FMU are built once for both (tests/run_once.py)
 TEST_WORKERS ?= 2
 test: $(VENV)/.test
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: $(VENV)/.test
 	$(BIN)/ruff check .

@@ -33,8 +33,9 @@ def pytest_unconfigure(config):
 
 
 # The slowest files, slowest first (measured: docs/testing.md). `make test` hands whole files
-# to its two workers in collection order (--dist loadfile), so these start first and the
-# short ones fill in at the end; only the order of files changes, never what a test runs.
+# to its two workers in collection order (--dist loadfile --no-loadscope-reorder: xdist would
+# otherwise put the files with the most tests first), so these start first and the short ones
+# fill in at the end; only the order of files changes, never what a test runs.
 SLOW_FIRST = ("test_faults.py",        # first: it builds the unix image most files need
               "test_firmware_m7.py", "test_run_sil.py", "test_faults_rates.py",
               "test_sweep.py", "test_experiments.py", "test_sil_firmware.py", "test_core.py",

@@ -8,6 +8,9 @@ generated DBC's, encoded and decoded with cantools (fw_frames); link frames are 
 
 from __future__ import annotations
 
+import atexit
+import functools
+import shutil
 import socket
 import struct
 import subprocess
@@ -59,8 +62,13 @@ def heartbeat(enc=None) -> bytes:
                                              3), enc)
 
 
+@functools.cache
 def key_file() -> str:
-    path = Path(tempfile.mkdtemp(prefix="tvude-fw-key-")) / "mavlink.key"
+    """The test key as a file, one per process (KEY never changes), removed at exit: a
+    folder per firmware started had left thousands in /tmp."""
+    folder = tempfile.mkdtemp(prefix="tvude-fw-key-")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    path = Path(folder) / "mavlink.key"
     path.write_text(KEY.hex() + "\n")
     return str(path)
 

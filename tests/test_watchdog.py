@@ -5,6 +5,7 @@ one line."""
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 import math
 from pathlib import Path
@@ -77,8 +78,11 @@ def test_the_codec_and_the_dbc_carry_them(arm, rate, tmp_path):
 def test_the_firmware_takes_its_bounds_from_the_codec():
     """fw_app defines none of its own: a bound in the firmware would be one rate's."""
     src = (Path(__file__).resolve().parents[1] / "firmware" / "app" / "fw_app.py").read_text()
-    assert "from tvude_bus import FEEDBACK_CYCLES, FEEDBACK_LOST_CYCLES, HOST_LOST_CYCLES, " \
-           "SETPOINT_CYCLES" in src
+    imported = {a.name for node in ast.walk(ast.parse(src))
+                if isinstance(node, ast.ImportFrom) and node.module == "tvude_bus"
+                for a in node.names}
+    assert {"FEEDBACK_CYCLES", "FEEDBACK_LOST_CYCLES", "HOST_LOST_CYCLES",
+            "SETPOINT_CYCLES"} <= imported, imported
     for name in ("SETPOINT_CYCLES", "FEEDBACK_CYCLES", "FEEDBACK_LOST_CYCLES",
                  "HOST_LOST_CYCLES", "FEEDBACK_MS"):
         assert f"\n{name} =" not in src

@@ -272,7 +272,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "self.sigma = ewma(R, b, self.sigma)[-1].copy()",
       ("tests/test_supervisor.py::test_a_collision_does_not_raise_its_own_bar",)),
     M("collision-no-confirmation", "host/supervisor.py",
-      "alarm = np.flatnonzero(runs >= self.s.confirm)", "alarm = np.flatnonzero(runs >= 1)",
+      "alarm = np.flatnonzero(runs >= self.confirm)", "alarm = np.flatnonzero(runs >= 1)",
       ("tests/test_supervisor.py::test_a_one_sample_spike_is_no_collision_and_confirm_samples_are",)),
     M("task-waypoint-nan-accepted", "host/tasks.py",
       "    bad = ~np.isfinite(a)", "    bad = np.zeros(a.shape, bool)",

@@ -114,10 +114,10 @@ def robot_calibration(robot, rate: float, controller: str, lowpass: float
     from tvude.codegen.gains import controller_gains, stability_settings
     from tvude.fmu.plant import plant_values
 
+    from .experiments import controller_params
+
     values = plant_values(robot, dict(robot.config.sections.get("plant", {})))
     stab = stability_settings(robot, rate=rate,
                               velocity_filter=float(values["velocity_filter"]))
-    params = controller_gains(robot, stab)
-    if controller == "ude":   # UDE runs at TvUDE's cap (host/experiments.Bench.params_for)
-        params["kappa"] = params["kappa_max"]
+    params = controller_params(controller_gains(robot, stab), controller)
     return calibration(robot, params, stab, values["encoder_resolution"], lowpass)

@@ -218,6 +218,17 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str,
         plan.q_des, plan.qd_des, plan.qdd_des))), plan.messages)
 
 
+def controller_params(params, controller: str, ude_gain: str = "kappa_max"):
+    """The parameters `controller` runs with, from the derived `params`: UDE at the best safe
+    constant gain (κ = κ_max, the cap TvUDE's gain moves up to) or, with ``ude_gain =
+    "kappa"``, at TvUDE's κ_min as in the paper; the others as derived (`params` itself)."""
+    if controller != "ude" or ude_gain == "kappa":
+        return params
+    p = params.copy()
+    p["kappa"] = p["kappa_max"]
+    return p
+
+
 @dataclass
 class Bench:
     """What the runs share: the generated core, the plant FMU, the plans; built once."""
@@ -233,14 +244,8 @@ class Bench:
     plant_params: dict = field(default_factory=dict)  # FMU parameters set per run
 
     def params_for(self, controller: str):
-        """The parameters a controller runs with: UDE at the best safe constant gain
-        (κ = κ_max, the cap TvUDE's gain moves up to) or, with ``ude_gain = "kappa"``, at
-        TvUDE's κ_min as in the paper; the others as derived."""
-        if controller != "ude" or self.settings.ude_gain == "kappa":
-            return self.params
-        p = self.params.copy()
-        p["kappa"] = p["kappa_max"]
-        return p
+        """The parameters a controller runs with (`controller_params`)."""
+        return controller_params(self.params, controller, self.settings.ude_gain)
 
     @cached_property
     def ik(self):

@@ -43,7 +43,7 @@ import numpy as np
 from tvude.codegen.errors import ModelError
 from tvude.codegen.names import REPORT_ORDER
 
-from .experiments import SCENARIOS, Bench, Experiment, Settings, prepare, run_one
+from .experiments import SCENARIOS, Bench, Experiment, Settings, controller_params, prepare, run_one
 from .metrics import metrics
 
 PLANT, GAIN = "plant", "gain"
@@ -402,8 +402,6 @@ def gain_values(study: Study, sample: dict) -> dict[str, dict[str, list[float]]]
     p = sample_gains(controller_gains(robot, stab), sample)
     out = {}
     for c in study.controllers:
-        q = p.copy()
-        if c == "ude" and s.ude_gain == "kappa_max":
-            q["kappa"] = q["kappa_max"]
+        q = controller_params(p, c, s.ude_gain)
         out[c] = {name: q[name].tolist() for name in SHOWN_GAINS[c]}
     return out

@@ -203,7 +203,7 @@ def plan_setpoints(robot: Robot, s: Settings, scenario: str,
     if scenario == "transient":
         segments = [Hold(total, q=q0)]
     else:
-        T0 = np.asarray(robot.fk(q0), dtype=float)  # the tool's pose at q0 (eq. 1), once
+        T0 = ik.fk(q0)  # the tool's pose at q0 (eq. 1), once
         p1 = T0[:3, 3] + np.asarray(s.displacement)
         segments = [Hold(s.settle, q=q0)] if s.settle > 0 else []
         segments += [CartesianLine(T0, p1, duration=s.move_time),

@@ -52,6 +52,28 @@ StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qd
 _ZERO6 = np.zeros(6)  # a held reference's twist and twist rate
 
 
+class ToolPose:
+    """`robot.fk` at a numeric q, as a 4x4 array: the same CasADi function evaluated through
+    its buffer interface (its values, bit for bit), without the DM conversions that make a
+    call ≈ 20× slower. One evaluation at a time (one buffer)."""
+
+    def __init__(self, robot: Robot):
+        fk = robot.fk
+        sparsity = fk.sparsity_out(0)
+        self._buffer, self._evaluate = fk.buffer()
+        self._q, self._nz = np.zeros(robot.n), np.zeros(sparsity.nnz())
+        self._where = np.array(sparsity.find(), dtype=np.intp)  # column-major positions
+        self._buffer.set_arg(0, memoryview(self._q))
+        self._buffer.set_res(0, memoryview(self._nz))
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        self._q[:] = q
+        self._evaluate()
+        T = np.zeros(16)  # structural zeros: 0.0, as DM's full() gives them
+        T[self._where] = self._nz
+        return T.reshape(4, 4).T.copy()
+
+
 def _constant_tail(s: CartesianSamples) -> int:
     """The first row of the samples' tail of references equal to their last one. Searched
     from the end in blocks doubling in size: a line's tail is a row or two, a hold's all."""
@@ -152,6 +174,7 @@ class CartesianIK:
             j = int(np.argmax(tight))
             raise ModelError(f"joint {robot.joint_names[j]}: position range {span[j]:.3g} rad "
                              f"is not wider than twice the margin {par[PAR['limit_margin']]:g}")
+        self.fk = ToolPose(robot)  # the tool's pose at q (eq. 1), numeric
         self.lib = IKLibrary.build(robot, build_dir)
         self.ctx = self.lib.context(np.zeros(self.n))
         self.ctx.par[:] = par
@@ -294,7 +317,9 @@ class CartesianIK:
         self.ctx.hold(s.T[-1], s.V[-1], s.A[-1], K - tail, out, start + tail)
 
     def _check_start(self, T: np.ndarray, i: int) -> None:
-        here = np.asarray(self.robot.fk(self.ctx.q), dtype=float)
+        here = self.fk(self.ctx.q)
+        if np.array_equal(here, T):  # a path built from the FK of q: no gap, no turn
+            return
         gap = float(np.linalg.norm(here[:3, 3] - T[:3, 3]))
         turn = rotation_angle(here[:3, :3].T @ T[:3, :3])
         o = self.options
@@ -323,9 +348,9 @@ class CartesianIK:
                                      f"[{lo:.4g}, {hi:.4g}]")
 
     def _final_error(self, q, end, kind) -> tuple[float, float]:
-        T = np.asarray(self.robot.fk(q), dtype=float)
+        T = self.fk(q)
         if kind == "joint":
-            end = np.asarray(self.robot.fk(end), dtype=float)
+            end = self.fk(end)
         return (float(np.linalg.norm(T[:3, 3] - end[:3, 3])),
                 rotation_angle(T[:3, :3].T @ end[:3, :3]))
 

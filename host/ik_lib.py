@@ -21,9 +21,20 @@ from tvude.codegen.toolchain import HOST_FLAGS, build_shared, content_key, load
 _P = ctypes.c_void_p
 _D = ctypes.c_double
 _LIBS: dict[str, IKLibrary] = {}
+_OUT_DTYPES = (("q_des", np.float64), ("qd_des", np.float64), ("qdd_des", np.float64),
+               ("err", np.float64), ("sigma", np.float64), ("status", np.uint32))
 # loops unrolled: the step's fixed-size loops (the Gram matrix, the checks, the box QP's
 # triangular solves) take ~13 % fewer instructions; no reassociation, the same bits
 IK_FLAGS = (*HOST_FLAGS, "-funroll-loops")
+
+
+def _address(a: np.ndarray) -> int:
+    """The address of a C-contiguous array's first element: by ctypes' buffer export (a third
+    of the time of `a.ctypes.data`), or `a.ctypes.data` for a read-only array."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError):  # read-only, or no element to point at
+        return a.ctypes.data
 
 
 def _ptr(a: np.ndarray) -> ctypes.c_void_p:
@@ -151,18 +162,18 @@ class IKContext:
 
     @staticmethod
     def _rows(refs: list, out: dict, start: int, k: int) -> list:
-        """The C arguments: the references, then the output rows start .. start+k-1."""
+        """The C arguments (addresses): the references, then the output rows
+        start .. start+k-1."""
         if start < 0 or start + k > len(out["status"]):
             raise ValueError(f"IK run: rows {start}..{start + k} outside the output arrays")
-        rows = []
-        for f in ("q_des", "qd_des", "qdd_des", "err", "sigma", "status"):
+        rows = [_address(r) for r in refs]
+        for f, dtype in _OUT_DTYPES:
             a = out[f]
-            if not (a.flags.c_contiguous and a.dtype == (np.uint32 if f == "status"
-                                                          else np.float64)):
+            if not (a.flags.c_contiguous and a.dtype == dtype):
                 raise ValueError(f"IK run: output {f} must be a C-contiguous "
-                                 f"{'uint32' if f == 'status' else 'float64'} array")
-            rows.append(_P(a.ctypes.data + start * a.strides[0]))
-        return [_ptr(r) for r in refs] + rows
+                                 f"{np.dtype(dtype).name} array")
+            rows.append(_address(a) + start * a.strides[0])
+        return rows
 
     def outputs(self, k: int) -> dict:
         """Output arrays of `run` for k steps."""

@@ -27,6 +27,8 @@ import numpy as np
 from tvude.codegen.errors import ModelError
 
 PROFILES = ("minimum_jerk", "trapezoidal")
+_EYE3 = np.eye(3)
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])  # of a homogeneous pose
 MJ_PEAK_VEL, MJ_PEAK_ACC = 1.875, 10 / math.sqrt(3)  # of the quintic, for unit length and time
 
 
@@ -44,23 +46,39 @@ def so3_exp(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(theta) / theta * K + (1 - math.cos(theta)) / theta**2 * K @ K
 
 
-def _rotations_along(R0: np.ndarray, phi: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """R0 e^{[φ s_k]} for every s_k (N, 3, 3), by Rodrigues' formula with R0 folded into its
-    two constant matrices (R0 K, R0 K²): no batched 3x3 product."""
+def _rotations_into(T: np.ndarray, R0: np.ndarray, phi: np.ndarray, s: np.ndarray) -> None:
+    """T[:, :3, :3] = R0 e^{[φ s_k]} for every s_k, by Rodrigues' formula with R0 folded into
+    its two constant matrices (R0 K, R0 K²): entry by entry, (R0 + sin(θs) R0K) + (1 −
+    cos(θs)) R0K², each operation along the samples (no batched 3x3 product). With φ = 0,
+    T's entries are left as they are (R0)."""
     theta = float(np.linalg.norm(phi))
     if theta < 1e-12:
-        return np.broadcast_to(R0, (s.size, 3, 3))
+        return
     K = skew(phi / theta)
     RK = R0 @ K
+    RKK = RK @ K
     a = theta * s
-    return (R0 + np.sin(a)[:, None, None] * RK
-            + (1 - np.cos(a))[:, None, None] * (RK @ K))
+    sa, ca = np.sin(a), 1 - np.cos(a)
+    x, y = np.empty_like(sa), np.empty_like(sa)
+    for i in range(3):
+        for j in range(3):
+            np.multiply(sa, RK[i, j], out=x)
+            np.add(x, R0[i, j], out=x)
+            np.multiply(ca, RKK[i, j], out=y)
+            np.add(x, y, out=T[:, i, j])
 
 
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise a × b of (3, N) arrays (`_cross`'s formula, component-major)."""
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
+def _cross_into(out: np.ndarray, a: list, b: list, c: list | None = None) -> None:
+    """out[:, k] = c_k − (a × b)_k, or out[:, k] − (a × b)_k without c, for a, b, c lists of
+    three component arrays along the samples (`out` (N, 3), strided): a × b by `_cross`'s
+    formula (a1 b2 − a2 b1, a2 b0 − a0 b2, a0 b1 − a1 b0)."""
+    u, v = np.empty_like(a[0]), np.empty_like(a[0])
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        np.multiply(a[i], b[j], out=u)
+        np.multiply(a[j], b[i], out=v)
+        np.subtract(u, v, out=u)
+        np.subtract(out[:, k] if c is None else c[k], u, out=out[:, k])
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -105,13 +123,20 @@ def as_pose(T, what: str) -> np.ndarray:
     if not np.isfinite(a).all():
         raise ModelError(f"{what}: the pose has NaN or infinite entries")
     R = a[:3, :3]
-    if (np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0
-            or np.abs(a[3] - [0, 0, 0, 1]).max() > 1e-12):
+    if (np.abs(R.T @ R - _EYE3).max() > 1e-6 or _det3(R) < 0
+            or np.abs(a[3] - _LAST_ROW).max() > 1e-12):
         raise ModelError(f"{what}: not a rigid transform (rotation not orthonormal, or last row "
                          "not 0 0 0 1)")
     out = a.copy()
-    out[3] = [0, 0, 0, 1]
+    out[3] = _LAST_ROW
     return out
+
+
+def _det3(R: np.ndarray) -> float:
+    """det R of a 3x3 matrix by the triple product (its sign is what `as_pose` asks, and with
+    RᵀR within 1e-6 of I, det R is within 1e-5 of ±1: no formula's round-off flips it)."""
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def as_vector(x, n: int | None, what: str) -> np.ndarray:
@@ -252,7 +277,8 @@ class CartesianLine:
                  a_max: float = 1.0, alpha_max: float = 2.0, profile: str = "minimum_jerk"):
         self.start = as_pose(start, "line start")
         end_a = np.asarray(end, dtype=float)
-        if end_a.shape == (3,):
+        same_rotation = end_a.shape == (3,)  # a position: the start's rotation, bit for bit
+        if same_rotation:
             end_T = self.start.copy()
             end_T[:3, 3] = as_vector(end_a, 3, "line end")
             orientation = "hold" if orientation == "interpolate" else orientation
@@ -260,7 +286,9 @@ class CartesianLine:
             end_T = as_pose(end_a, "line end")
         if orientation not in ("interpolate", "hold"):
             raise ModelError(f"line: orientation {orientation!r}: choose interpolate or hold")
-        self.phi = so3_log(self.start[:3, :3].T @ end_T[:3, :3])  # body-frame rotation
+        # body-frame rotation (RᵀR's log is 0 exactly: RᵀR is symmetric, its vee part 0)
+        self.phi = np.zeros(3) if same_rotation else so3_log(self.start[:3, :3].T
+                                                             @ end_T[:3, :3])
         if orientation == "hold":
             if np.linalg.norm(self.phi) > 1e-9:
                 raise ModelError(f"line: orientation='hold' but the end pose is turned by "
@@ -271,9 +299,10 @@ class CartesianLine:
         self.end = end_T
         self.orientation = orientation
         self.delta = end_T[:3, 3] - self.start[:3, 3]
-        self.scaling = time_scaling(profile, duration,
-                                    [np.linalg.norm(self.delta), np.linalg.norm(self.phi)],
-                                    [v_max, w_max], [a_max, alpha_max], "line")
+        lengths = None if duration is not None else [np.linalg.norm(self.delta),
+                                                     np.linalg.norm(self.phi)]
+        self.scaling = time_scaling(profile, duration, lengths, [v_max, w_max],
+                                    [a_max, alpha_max], "line")
 
     @staticmethod
     def from_robot(robot, q0, end, **kw) -> CartesianLine:
@@ -288,21 +317,27 @@ class CartesianLine:
     def sample(self, t) -> CartesianSamples:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         s, sd, sdd = self.scaling(t)
+        N = t.size
         R0, p0 = self.start[:3, :3], self.start[:3, 3]
         axis = R0 @ self.phi  # the space-frame rotation axis times the angle: constant
-        T = np.empty((t.size, 4, 4))  # every entry is set below (zeros cost a pass more)
-        T[:, 3, :3], T[:, 3, 3] = 0.0, 1.0
-        T[:, :3, :3] = _rotations_along(R0, self.phi, s)
-        # component-major (3, N): each product and sum runs along the samples, not over rows
-        # of three (the same operations on the same numbers: the same bits)
-        d = self.delta[:, None]
-        p = p0[:, None] + s * d
-        T[:, :3, 3] = p.T
-        w, alpha = sd * axis[:, None], sdd * axis[:, None]
-        pd, pdd = sd * d, sdd * d
-        V, A = np.empty((t.size, 6)), np.empty((t.size, 6))
-        V[:, :3], V[:, 3:] = w.T, (pd - _cross3(w, p)).T
-        A[:, :3], A[:, 3:] = alpha.T, (pdd - _cross3(alpha, p) - _cross3(w, pd)).T
+        T = np.empty((N, 4, 4))  # every entry is set below (zeros cost a pass more)
+        T.reshape(N, 16)[:] = self.start.reshape(16)  # R0 and the last row 0 0 0 1
+        _rotations_into(T, R0, self.phi, s)
+        # component by component along the samples, into T, V, A's columns: p = p0 + s δ,
+        # ω = ṡ axis, α = s̈ axis, ṗ = ṡ δ, p̈ = s̈ δ, V = (ω, ṗ − ω × p), A = (α, p̈ − α × p −
+        # ω × ṗ): the operations of the same sums on (3, N) blocks, the same bits, without
+        # the blocks' transposed copies into the rows
+        V, A = np.empty((N, 6)), np.empty((N, 6))
+        p, w, alpha, pd, pdd = [], [], [], [], []
+        for i in range(3):
+            p.append(np.add(p0[i], s * self.delta[i], out=T[:, i, 3]))
+            w.append(np.multiply(sd, axis[i], out=V[:, i]))
+            alpha.append(np.multiply(sdd, axis[i], out=A[:, i]))
+            pd.append(sd * self.delta[i])
+            pdd.append(sdd * self.delta[i])
+        _cross_into(V[:, 3:], w, p, pd)
+        _cross_into(A[:, 3:], alpha, p, pdd)
+        _cross_into(A[:, 3:], w, pd)
         return CartesianSamples(t, T, V, A)
 
 
@@ -368,8 +403,10 @@ class Hold:
             return self
         if previous is None:
             raise ModelError("hold: the first segment must say where to hold (pose= or q=)")
-        if previous.kind == "cartesian":
-            return Hold(self._duration, pose=previous.end)
+        if previous.kind == "cartesian":  # a pose checked already: copied, not checked again
+            out = copy.copy(self)
+            out.pose = previous.end.copy()
+            return out
         return Hold(self._duration, q=previous.end)
 
     def sample(self, t):
@@ -427,9 +464,9 @@ class Trajectory:
         rate = positive(rate_hz, "rate_hz")
         count = int(math.ceil(self.duration * rate - 1e-9)) + 1
         t = np.arange(count) / rate
-        seg = np.clip(np.searchsorted(self.starts, t + 1e-12, side="right") - 1, 0,
-                      len(self.segments) - 1)
-        return t, seg
+        seg = np.searchsorted(self.starts, t + 1e-12, side="right")
+        seg -= 1  # ≥ 0: starts[0] = 0 ≤ t
+        return t, np.minimum(seg, len(self.segments) - 1, out=seg)
 
     def sample_segment(self, i: int, t: np.ndarray):
         """Segment i's samples at global times t."""
@@ -440,6 +477,8 @@ class Trajectory:
 
 def _check_meet(a, b, i: int) -> None:
     if a.kind == "cartesian":
+        if np.array_equal(a.end, b.start):  # no gap, no turn (RᵀR's log is 0 exactly)
+            return
         gap = np.linalg.norm(a.end[:3, 3] - b.start[:3, 3])
         turn = rotation_angle(a.end[:3, :3].T @ b.start[:3, :3])
         if gap > 1e-6 or turn > 1e-6:

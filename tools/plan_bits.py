@@ -96,6 +96,11 @@ def plans(robot, name: str) -> dict[str, str]:
 
     got: dict[str, str] = {}
     for move, q0, traj, limits in moves(robot):
+        t, seg = traj.grid(1000.0)
+        for i in range(len(traj.segments)):  # the references the IK is given
+            samples = traj.sample_segment(i, t[seg == i])
+            for f in ("t", "T", "V", "A") if hasattr(samples, "T") else ("t", "q", "qd", "qdd"):
+                got[f"{name}/{move}/samples {i}/{f}"] = digest(getattr(samples, f))
         for cls in (CartesianIK, ClampingIK):
             ik = cls(robot, 1000.0, **limits)
             plan = ik.run(traj, q0)

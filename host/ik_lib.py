@@ -11,6 +11,9 @@ generated sources beside it, so they can be read.
 from __future__ import annotations
 
 import ctypes
+import platform
+import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +26,34 @@ _D = ctypes.c_double
 _LIBS: dict[str, IKLibrary] = {}
 _OUT_DTYPES = (("q_des", np.float64), ("qd_des", np.float64), ("qdd_des", np.float64),
                ("err", np.float64), ("sigma", np.float64), ("status", np.uint32))
+# the extensions of x86-64-v3 as /proc/cpuinfo names them (lzcnt: abm)
+_X86_64_V3 = {"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"}
+
+
+def _cpu_flags() -> tuple[str, ...]:
+    """-march=x86-64-v3 where this CPU has all of it and the compiler knows it: the step's
+    straight-line terms in AVX's three-operand forms take ≈ 10 % fewer instructions. The same
+    bits: each operation is the same IEEE one (no fused multiply-add: -ffp-contract=off, and
+    none is written; tools/plan_bits.py compares the plans)."""
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return ()
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ()
+    flags = next((set(line.partition(":")[2].split()) for line in info.splitlines()
+                  if line.startswith("flags")), set())
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if not _X86_64_V3 <= flags or gcc is None:
+        return ()
+    probe = subprocess.run([gcc, "-march=x86-64-v3", "-E", "-x", "c", "-"], input="",
+                           capture_output=True, text=True)
+    return ("-march=x86-64-v3",) if probe.returncode == 0 else ()
+
+
 # loops unrolled: the step's fixed-size loops (the Gram matrix, the checks, the box QP's
 # triangular solves) take ~13 % fewer instructions; no reassociation, the same bits
-IK_FLAGS = (*HOST_FLAGS, "-funroll-loops")
+IK_FLAGS = (*HOST_FLAGS, "-funroll-loops", *_cpu_flags())
 
 
 def _address(a: np.ndarray) -> int:

@@ -68,17 +68,12 @@ def _rotations_into(T: np.ndarray, R0: np.ndarray, phi: np.ndarray, s: np.ndarra
             np.add(x, y, out=T[:, i, j])
 
 
-def _cross_into(out: np.ndarray, a: list, b: list, c: list | None = None) -> None:
-    """out[:, k] = c_k − (a × b)_k, or out[:, k] − (a × b)_k without c, for a, b, c lists of
-    three component arrays along the samples (`out` (N, 3), strided): a × b by `_cross`'s
-    formula (a1 b2 − a2 b1, a2 b0 − a0 b2, a0 b1 − a1 b0)."""
-    u, v = np.empty_like(a[0]), np.empty_like(a[0])
-    for k in range(3):
-        i, j = (k + 1) % 3, (k + 2) % 3
-        np.multiply(a[i], b[j], out=u)
-        np.multiply(a[j], b[i], out=v)
-        np.subtract(u, v, out=u)
-        np.subtract(out[:, k] if c is None else c[k], u, out=out[:, k])
+def _cross(a: list, b: list) -> list:
+    """a × b for lists of three component arrays along the samples (contiguous: the
+    products run in SIMD), by `_cross`'s formula: (a1 b2 − a2 b1, a2 b0 − a0 b2, a0 b1 −
+    a1 b0)."""
+    return [a[(k + 1) % 3] * b[(k + 2) % 3] - a[(k + 2) % 3] * b[(k + 1) % 3]
+            for k in range(3)]
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -329,15 +324,17 @@ class CartesianLine:
         # the blocks' transposed copies into the rows
         V, A = np.empty((N, 6)), np.empty((N, 6))
         p, w, alpha, pd, pdd = [], [], [], [], []
-        for i in range(3):
-            p.append(np.add(p0[i], s * self.delta[i], out=T[:, i, 3]))
-            w.append(np.multiply(sd, axis[i], out=V[:, i]))
-            alpha.append(np.multiply(sdd, axis[i], out=A[:, i]))
+        for i in range(3):  # contiguous (the products below run in SIMD), then copied
+            p.append(p0[i] + s * self.delta[i])
+            w.append(sd * axis[i])
+            alpha.append(sdd * axis[i])
             pd.append(sd * self.delta[i])
             pdd.append(sdd * self.delta[i])
-        _cross_into(V[:, 3:], w, p, pd)
-        _cross_into(A[:, 3:], alpha, p, pdd)
-        _cross_into(A[:, 3:], w, pd)
+            T[:, i, 3], V[:, i], A[:, i] = p[i], w[i], alpha[i]
+        w_p, alpha_p, w_pd = _cross(w, p), _cross(alpha, p), _cross(w, pd)
+        for k in range(3):
+            V[:, 3 + k] = pd[k] - w_p[k]
+            A[:, 3 + k] = pdd[k] - alpha_p[k] - w_pd[k]
         return CartesianSamples(t, T, V, A)
 
 
@@ -464,8 +461,11 @@ class Trajectory:
         rate = positive(rate_hz, "rate_hz")
         count = int(math.ceil(self.duration * rate - 1e-9)) + 1
         t = np.arange(count) / rate
-        seg = np.searchsorted(self.starts, t + 1e-12, side="right")
-        seg -= 1  # ≥ 0: starts[0] = 0 ≤ t
+        # step k's segment: #{j: starts[j] ≤ t_k + 1e-12} − 1, counted from the other side
+        # (both sorted): the steps before start j are the first `first[j]`, so the count is
+        # j + 1 on rows first[j] .. first[j + 1] − 1 (starts[0] = 0: first[0] = 0)
+        first = np.searchsorted(t + 1e-12, self.starts, side="left")
+        seg = np.repeat(np.arange(first.size), np.diff(first, append=count))
         return t, np.minimum(seg, len(self.segments) - 1, out=seg)
 
     def sample_segment(self, i: int, t: np.ndarray):

@@ -15,7 +15,7 @@ limit (`qdd_max`, default q̇_max / 0.1 s; `np.inf` gives eq. (2) alone) —, V_
 twist + feedback on the pose error (log map); q̈_des is the QP solution's time derivative along
 the path (see `tvude.codegen.ik`). `ClampingIK` is the baseline the paper compares against: the
 same damped pseudo-inverse, then the velocity and the position clipped. Both run as one
-generated C function through ctypes (`host/ik_lib.py`): about 7 400 instructions a
+generated C function through ctypes (`host/ik_lib.py`): about 6 400 instructions a
 step in C, 3 µs through `step` from Python; `run` loops in C (and over a hold, `tvude_ik_hold`
 stops at the IK's fixed point, whose results it copies: the same bits). Setpoints: docs/ik.md.
 

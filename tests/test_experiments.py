@@ -15,22 +15,37 @@ import numpy as np
 import pytest
 from tvude.host.experiments import Settings, prepare, run_experiment, run_one
 from tvude.host.metrics import metrics, tau_chatter
+from tvude.host.seeds import paired_over_seeds
 
 PAPER = (1, 2, 4)  # the paper's joints 2, 3, 5 (0-based)
 RATES = (250, 500, 1000, 2000)
 DELAYS = (0, 1, 2)
 CONFIGS = [(r, d) for r in RATES for d in DELAYS]
 SCENARIOS = ["free", "static", "transient"]
+# the noise seeds of a claim made over the sensor noise (host/seeds.py): 100, so that the
+# smallest effect measured (TvUDE's chatter 0.7 % below UDE's at 250 Hz with a delay, with a
+# standard deviation of 1.6-2 % from seed to seed) is found by the rule with ≥ 96 % chance
+SEEDS = range(1, 101)
 
 
 @pytest.fixture(scope="module")
-def matrix(default_arm, tmp_path_factory):
+def benches():
+    """(rate, delay) → the bench (core, FMU, gains, plans) `matrix` ran on."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def matrix(default_arm, tmp_path_factory, benches):
     """(rate, delay) → (experiment, metrics), the fair comparison; one core and FMU build."""
     work = tmp_path_factory.mktemp("exp")
     out = {}
     for rate, delay in CONFIGS:
+        def runner(bench, scenario, controller, progress=None, config=(rate, delay)):
+            benches[config] = bench
+            return run_one(bench, scenario, controller, progress=progress)
+
         exp = run_experiment(default_arm, SCENARIOS, ["pd", "ude", "tvude"],
-                             Settings(rate=rate, delay_steps=delay), work)
+                             Settings(rate=rate, delay_steps=delay), work, runner=runner)
         out[(rate, delay)] = (exp, metrics(exp))
     return out
 
@@ -119,19 +134,41 @@ def test_tvude_recovers_faster_than_the_papers_ude(paper_matrix, default_arm, co
         assert kpeak[i] > 1.5 * kmin[i], joint
 
 
+def _summed_chatter(run) -> float:
+    return float(tau_chatter(run.signals["tau"])[list(PAPER)].sum())
+
+
+@pytest.fixture(scope="module")
+def chatter_over_seeds(matrix, benches):
+    """(rate, delay) → TvUDE's and UDE-at-κ_max's free-motion chatter summed over joints 2,
+    3, 5, paired over SEEDS (the matrix's bench and plan, only the noise seed changes)."""
+    done = {}
+
+    def over_seeds(config):
+        if config not in done:
+            done[config] = paired_over_seeds(benches[config], "free", "tvude", "ude", SEEDS,
+                                             _summed_chatter)
+        return done[config]
+    return over_seeds
+
+
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda c: f"{c[0]}Hz-delay{c[1]}")
-def test_adaptation_lies_between_the_constant_gains(matrix, paper_matrix, default_arm,
-                                                   config):
+def test_adaptation_lies_between_the_constant_gains(matrix, paper_matrix, chatter_over_seeds,
+                                                   default_arm, config):
     """What adaptation buys, measured: in free motion TvUDE tracks better than UDE at its
     κ_min (the paper's UDE), with less torque chatter than UDE at its cap κ_max (the best safe
-    constant gain) over joints 2, 3 and 5 together."""
+    constant gain) over joints 2, 3 and 5 together. The chatter over 100 noise seeds, by
+    host/seeds.py's rule (the mean paired difference below zero by 2 standard errors): at
+    250 Hz with a delay the difference is below 1 % and one seed's sign is a coin toss."""
     fair, paper = matrix[config][1], paper_matrix[config]
     for joint in _names(default_arm):
         assert j(fair, "free", "tvude", joint, "rms_e") < \
             j(paper, "free", "ude", joint, "rms_e"), joint
-    chatter = {c: sum(j(fair, "free", c, joint, "tau_chatter") for joint in _names(default_arm))
-               for c in ("ude", "tvude")}
-    assert chatter["tvude"] < chatter["ude"]
+    seeded = chatter_over_seeds(config)
+    assert seeded.seeds[0] == Settings().seed  # the matrix's own run is the first pair
+    assert seeded.a[0] == sum(j(fair, "free", "tvude", n, "tau_chatter")
+                              for n in _names(default_arm))
+    assert seeded.holds, seeded.summary()
 
 
 def test_payload_hurts_pd_ff_not_the_estimators(matrix, default_arm):

@@ -1,21 +1,53 @@
 """Numerics of the plant FMU's model file (fmu/templates/plant_model.c), compiled from the
-FMU's own sources: the sensor noise (splitmix64 and Box-Muller: its distribution, a
-deterministic function of the seed alone) and the RK4 stages' joint angles (by the angle
-sum from the step's start)."""
+FMU's own sources: the sensor noise (splitmix64 and a 256-layer ziggurat: its constants, its
+distribution, a deterministic function of the seed alone) and the RK4 stages' joint angles
+(by the angle sum from the step's start)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import stats
-from tvude.fmu.package import build_fmu
+from scipy.optimize import brentq
+from scipy.special import erfc
+from tvude.fmu.package import TEMPLATES, build_fmu
 from tvude.host.plant import PlantFMU
 
 # friction off, no encoder grid, no velocity noise: q_meas = q + noise_q · n exactly (q is
 # ~1 rad, the noise 1 rad: the sum rounds at 1e-16)
 LOUD = {"friction": False, "encoder_resolution": 0.0, "noise_q": 1.0, "noise_qd": 0.0}
+
+
+def _constant(name: str) -> float:
+    text = (TEMPLATES / "plant_model.c").read_text()
+    return float(re.search(rf"#define {name} (\S+)", text).group(1))
+
+
+def _density(x):
+    return np.exp(-0.5 * x * x)
+
+
+def _top_layer_mismatch(r: float, layers: int = 256) -> float:
+    """Build the layers of equal area from a tail starting at r: 0 when the top one closes."""
+    v = r * _density(r) + np.sqrt(np.pi / 2) * erfc(r / np.sqrt(2))
+    x = r
+    for _ in range(2, layers):
+        y = v / x + _density(x)
+        if y >= 1:
+            return 1.0
+        x = np.sqrt(-2 * np.log(y))
+    return v / x + _density(x) - 1
+
+
+def test_the_ziggurat_constants_close_the_top_layer():
+    r = brentq(_top_layer_mismatch, 3.0, 4.0, xtol=1e-15)
+    v = r * _density(r) + np.sqrt(np.pi / 2) * erfc(r / np.sqrt(2))
+    assert _constant("ZIG_C") == 256
+    assert abs(_constant("ZIG_R") - r) < 1e-14 * r
+    assert abs(_constant("ZIG_V") - v) < 1e-14 * v
 
 
 @pytest.fixture(scope="module")
@@ -37,12 +69,13 @@ DRAW = """
 #include <stdio.h>
 #include <stdlib.h>
 int main(int argc, char **argv) {  /* COUNT variates of seed 0's stream, as doubles */
-    static double out[4096];
+    static double x[ZIG_C + 1], ratio[ZIG_C], out[4096];
     uint64_t s = 1u;
     long k, count = atol(argv[1]);
     (void)argc;
+    ziggurat_tables(x, ratio);
     for (k = 0; k < count; ++k) {
-        out[k % 4096] = gauss(&s);
+        out[k % 4096] = gauss(&s, x, ratio);
         if (k % 4096 == 4095 || k == count - 1) fwrite(out, sizeof(double), k % 4096 + 1, stdout);
     }
     return 0;
@@ -88,12 +121,13 @@ def test_the_variates_are_standard_normal(variates):
     assert abs(n.mean()) < 4 / np.sqrt(n.size)
     assert abs(n.var() - 1) < 4 * np.sqrt(2 / n.size)
     assert stats.kstest(n, "norm").pvalue > 1e-3
-    # equiprobable bins catch a local error that the KS statistic may not
+    # equiprobable bins catch a wrong layer, wedge or tail that the KS statistic may not
     edges = stats.norm.ppf(np.linspace(0, 1, 1001))
     counts, _ = np.histogram(n, edges)
     assert stats.chisquare(counts).pvalue > 1e-3
-    # the tails beyond 3.5 sigma: Poisson about their mean, on either side, and their shape
-    r = 3.5
+    # the tail beyond the base layer (the ziggurat's separate branch): Poisson about its
+    # mean, on either side, and its own shape
+    r = _constant("ZIG_R")
     for side in (n[n > r], -n[n < -r]):
         expected = n.size * stats.norm.sf(r)
         assert stats.poisson.cdf(len(side), expected) > 1e-4

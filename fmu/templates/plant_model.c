@@ -29,6 +29,9 @@
 #include "plant_gen.h"
 
 #define N PLANT_N
+#define ZIG_C 256 /* the noise's ziggurat: layers, tail start, layer area (gauss) */
+#define ZIG_R 3.6541528853610092
+#define ZIG_V 4.928673233974648e-3
 
 /* the rigid-body terms at one state, and the friction's state-dependent parts there */
 typedef struct {
@@ -55,6 +58,7 @@ struct ModelData {
     int readouts_valid; /* the energies and the tip pose are those of (q, qd, att) */
     int32_t real_inputs[MODEL_NR], n_real_inputs;
     uint64_t rng;
+    double zig_x[ZIG_C + 1], zig_ratio[ZIG_C]; /* the ziggurat's layers */
     double q_hist[MODEL_MAX_DELAY + 1][N], qd_hist[MODEL_MAX_DELAY + 1][N];
     int32_t head, filled;
     double q_raw_prev[N], v_filt[N];
@@ -74,22 +78,72 @@ void model_set_defaults(ModelData *m) {
     memcpy(m->b, model_boolean_start, sizeof m->b);
 }
 
-/* -- seeded noise: splitmix64 and Box-Muller ------------------------------------------ */
-static double uniform01(uint64_t *s) {
+/* -- seeded noise: splitmix64 and Doornik's ziggurat ------------------------------------
+ * Normal variates by the ziggurat (Marsaglia & Tsang 2000, in Doornik's form, 2005: the
+ * layer and the uniform from separate bits, the wedges tested with the density itself):
+ * exact, like Box-Muller, and ~30 instructions a variate instead of ~200 (a log, a cos and a
+ * sqrt). 256 layers of equal area V; R is where the base layer's tail starts (both found so
+ * that the top layer closes; tests/test_plant_model_c.py checks them and the distribution).
+ * A seed's sequence is not Box-Muller's: a claim that rests on the noise is checked over
+ * seeds (tests/test_experiments.py), not on one realisation. */
+
+static uint64_t next64(uint64_t *s) {
     uint64_t z = (*s += 0x9E3779B97F4A7C15ull);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
     z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    z ^= z >> 31;
-    /* (an int64 below 2^53 converts in one instruction, an unsigned one does not) */
-    return ((double)(int64_t)(z >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* in (0, 1) */
+    return z ^ (z >> 31);
 }
 
-/* A 256-layer ziggurat (exact, a seventh of the cost) was tried: it changes the noise's
- * realisation, and one of the experiments' comparisons (tests/test_experiments.py, TvUDE's
- * torque chatter against UDE's at 250 Hz, 0.14 % apart) turns on the realisation. */
-static double gauss(uint64_t *s) {
-    const double u1 = uniform01(s), u2 = uniform01(s);
-    return sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+static double uniform01(uint64_t *s) {
+    /* (an int64 below 2^53 converts in one instruction, an unsigned one does not) */
+    return ((double)(int64_t)(next64(s) >> 11) + 0.5) * (1.0 / 9007199254740992.0); /* (0, 1) */
+}
+
+/* x[i]: the right edge of layer i (x[0] the base layer's as a box of area V, x[1] = R, x[C]
+ * = 0); ratio[i] = x[i+1] / x[i], below which a point of layer i is under the curve */
+static void ziggurat_tables(double *x, double *ratio) {
+    double f = exp(-0.5 * ZIG_R * ZIG_R);
+    int i;
+    x[0] = ZIG_V / f;
+    x[1] = ZIG_R;
+    for (i = 2; i < ZIG_C; ++i) {
+        x[i] = sqrt(-2.0 * log(ZIG_V / x[i - 1] + f));
+        f = exp(-0.5 * x[i] * x[i]);
+    }
+    x[ZIG_C] = 0;
+    for (i = 0; i < ZIG_C; ++i) ratio[i] = x[i + 1] / x[i];
+}
+
+/* beyond R (Marsaglia 1964) */
+static double normal_tail(uint64_t *s, int negative) {
+    double x, y;
+    do {
+        x = log(uniform01(s)) / ZIG_R;
+        y = log(uniform01(s));
+    } while (-2.0 * y < x * x);
+    return negative ? x - ZIG_R : ZIG_R - x;
+}
+
+/* a point outside the box of layer i: in the wedge or, in the base layer, the tail (rare: not
+ * static, so that it stays out of line and the common case needs no registers saved) */
+double plant_gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u);
+
+static double gauss(uint64_t *s, const double *x, const double *ratio) {
+    const uint64_t z = next64(s);
+    const int i = (int)(z & (ZIG_C - 1));                                   /* bits 0-7 */
+    const double u = ((double)(int64_t)(z >> 11) + 0.5) * 0x1p-52 - 1.0; /* 11-63: (-1, 1) */
+    if (fabs(u) < ratio[i]) return u * x[i]; /* inside the layer's box under the curve */
+    return plant_gauss_edge(s, x, ratio, i, u);
+}
+
+double plant_gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u) {
+    double xu, f0, f1;
+    if (i == 0) return normal_tail(s, u < 0);
+    xu = u * x[i]; /* under the density? f0 = f(x_i) / f(xu), f1 = f(x_{i+1}) / f(xu) */
+    f0 = exp(-0.5 * (x[i] * x[i] - xu * xu));
+    f1 = exp(-0.5 * (x[i + 1] * x[i + 1] - xu * xu));
+    if (f1 + uniform01(s) * (f0 - f1) < 1.0) return xu;
+    return gauss(s, x, ratio); /* rejected (about 1 in 200): a new point */
 }
 
 /* -- checks ------------------------------------------------------------------------------- */
@@ -390,10 +444,10 @@ static void sense(ModelData *m, double dt, int first) {
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
-        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng),
+        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng, m->zig_x, m->zig_ratio),
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
-        v += m->r[R_NOISE_QD + k] * gauss(&m->rng);
+        v += m->r[R_NOISE_QD + k] * gauss(&m->rng, m->zig_x, m->zig_ratio);
         m->v_filt[k] = (first || tf <= 0) ? v : m->v_filt[k] + gain * (v - m->v_filt[k]);
         m->q_raw_prev[k] = qm;
         m->q_hist[m->head][k] = qm;
@@ -523,6 +577,7 @@ int model_initialize(ModelData *m, double start_time, const ModelLog *log) {
     }
     m->h = m->r[R_INTERNAL_STEP];
     m->rng = (uint64_t)m->i[I_SEED] * 0x2545F4914F6CDD1Dull + 1u;
+    ziggurat_tables(m->zig_x, m->zig_ratio);
     if (!inputs_finite(m, log)) return -1;
     read_inputs(m);
     if (m->b[B_FRICTION]) break_loose(m);

@@ -81,7 +81,7 @@ void model_set_defaults(ModelData *m) {
 /* -- seeded noise: splitmix64 and Doornik's ziggurat ------------------------------------
  * Normal variates by the ziggurat (Marsaglia & Tsang 2000, in Doornik's form, 2005: the
  * layer and the uniform from separate bits, the wedges tested with the density itself):
- * exact, like Box-Muller, and ~30 instructions a variate instead of ~200 (a log, a cos and a
+ * exact, like Box-Muller, and ~36 instructions a variate instead of ~200 (a log, a cos and a
  * sqrt). 256 layers of equal area V; R is where the base layer's tail starts (both found so
  * that the top layer closes; tests/test_plant_model_c.py checks them and the distribution).
  * A seed's sequence is not Box-Muller's: a claim that rests on the noise is checked over

@@ -179,7 +179,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "d = rnea(chain, angles, qd, qdd_in) - tau", "d = tau - rnea(chain, angles, qd, qdd_in)",
       ("tests/test_fmu.py::test_payload_release_steps_d",)),
     # the noise's ziggurat: the box (most variates), the tail's sign, the wedge's test, the
-    # layer's bits apart from the uniform's
+    # layer's bits apart from the uniform's (its low bits shared are invisible: 2^-45 of u)
     M("plant-noise-half-variance", "fmu/templates/plant_model.c",
       "if (fabs(u) < ratio[i]) return u * x[i];",
       "if (fabs(u) < ratio[i]) return u * x[i] * 0.7071067811865476;",
@@ -190,8 +190,8 @@ MUTANTS: tuple[Mutant, ...] = (
     M("plant-noise-wedge-always-accepted", "fmu/templates/plant_model.c",
       "if (f1 + uniform01(s) * (f0 - f1) < 1.0) return xu;", "return xu;",
       ("tests/test_plant_model_c.py::test_the_variates_are_standard_normal",)),
-    M("plant-noise-layer-from-the-uniforms-bits", "fmu/templates/plant_model.c",
-      "const int i = (int)(z & (ZIG_C - 1));", "const int i = (int)((z >> 11) & (ZIG_C - 1));",
+    M("plant-noise-layer-from-the-uniforms-top-bits", "fmu/templates/plant_model.c",
+      "const int i = (int)(z & (ZIG_C - 1));", "const int i = (int)(z >> 56);",
       ("tests/test_plant_model_c.py::test_the_variates_are_standard_normal",)),
     M("plant-stage-sine-polynomial-short", "fmu/templates/plant_model.c",
       "sd = d + d * z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040)));",

@@ -24,7 +24,8 @@ CONFIGS = [(r, d) for r in RATES for d in DELAYS]
 SCENARIOS = ["free", "static", "transient"]
 # the noise seeds of a claim made over the sensor noise (host/seeds.py): 100, so that the
 # smallest effect measured (TvUDE's chatter 0.7 % below UDE's at 250 Hz with a delay, with a
-# standard deviation of 1.6-2 % from seed to seed) is found by the rule with ≥ 96 % chance
+# standard deviation of 1.7-2 % from seed to seed; docs/study.md) passes the rule with a
+# chance of 93 % or more for any other realisation; ≈ 40 s of CPU for the 12 settings
 SEEDS = range(1, 101)
 
 
@@ -159,7 +160,8 @@ def test_adaptation_lies_between_the_constant_gains(matrix, paper_matrix, chatte
     κ_min (the paper's UDE), with less torque chatter than UDE at its cap κ_max (the best safe
     constant gain) over joints 2, 3 and 5 together. The chatter over 100 noise seeds, by
     host/seeds.py's rule (the mean paired difference below zero by 2 standard errors): at
-    250 Hz with a delay the difference is below 1 % and one seed's sign is a coin toss."""
+    250 Hz with a delay the difference is about 1 %, its spread from seed to seed 2 %, and
+    one seed's sign decides nothing (docs/study.md, section 3)."""
     fair, paper = matrix[config][1], paper_matrix[config]
     for joint in _names(default_arm):
         assert j(fair, "free", "tvude", joint, "rms_e") < \

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 
-def _serve(robot_args, fw_cmd, key, work, rate, pace, inbox, outbox):
+def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
     from tvude.codegen.model import load_robot
@@ -95,6 +95,8 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, inbox, outbox):
                     ahead = start + rig.cycle / pace - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
+                    elif max_late is not None and -ahead > max_late / pace:
+                        start -= ahead + max_late / pace   # lost, not sprinted (host/sil.py)
             except Exception as exc:  # noqa: BLE001 - reported to the test
                 error = f"{type(exc).__name__}: {exc}"
             outbox.put(("done", np.array(q_log), applied, error, rig.cycle))
@@ -146,11 +148,15 @@ class _Relay:
 
 class FreeRig:
     def __init__(self, fw_cmd, key: bytes, work: Path, rate: float = 1000.0,
-                 robot_args=(None,), pace: float = PACE):
+                 robot_args=(None,), pace: float = PACE, max_late: int | None = None):
+        """`max_late`: cycles behind the pace made up at once, the rest lost, so that the rig
+        never runs faster than `pace` (+ max_late); None: all made up, at the firmware's
+        speed."""
         ctx = mp.get_context("spawn")
         self.inbox, self.outbox = ctx.Queue(), ctx.Queue()
         self.proc = ctx.Process(target=_serve, args=(robot_args, list(fw_cmd), key, str(work),
-                                                     rate, pace, self.inbox, self.outbox),
+                                                     rate, pace, max_late, self.inbox,
+                                                     self.outbox),
                                 daemon=True)
         self.address = self.bus_channel = None
         self.q_log = self.applied = self.error = None

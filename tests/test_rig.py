@@ -27,7 +27,7 @@ from tvude.firmware.build import APP
 from tvude.host.cli import main
 from tvude.host.experiments import Settings, prepare, run_one
 from tvude.host.plant import PlantFMU
-from tvude.host.rig import Rig, free_port, run_sil
+from tvude.host.rig import CLIENT_HELLO, HELLO, Rig, free_port, run_sil, unpack_datagram
 
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))
 STAND_IN = Path(__file__).with_name("rig_fake_firmware.py")
@@ -165,6 +165,30 @@ def test_malformed_datagram_is_counted_and_dropped(bench, bus, firmware_lib):
     assert rig.hub.malformed == 1 and run.meta["malformed"] == 1
 
 
+LOGGER_CEILING = 120.0   # s: a ceiling for the logger's events (they come in a second idle)
+
+
+def _wait_logger_drained(proc, port: int) -> None:
+    """Return once the logger has read (and so logged) every frame the rig sent: the rig
+    closed, its port is bound here and the plugin's next HELLO is awaited, which it sends only
+    after HELLO_AGAIN s of an empty socket (host/can_plugin.py), i.e. past the last frame."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))
+        end = time.monotonic() + LOGGER_CEILING
+        while True:
+            assert proc.poll() is None, proc.stderr.read()
+            left = end - time.monotonic()
+            assert left > 0, f"no HELLO from the logger within {LOGGER_CEILING:g} s"
+            s.settimeout(min(left, 1.0))
+            try:
+                raw = s.recv(2048)
+            except TimeoutError:
+                continue
+            d = unpack_datagram(raw)
+            if d is not None and d.control and d.can_id == HELLO and d.data == CLIENT_HELLO:
+                return
+
+
 def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path):
     """`python -m can.logger -i tvude`, started before the rig, attaches to it and logs its
     frames; cantools decodes them on the host (the drives' FB and the firmware's CMD) to what
@@ -179,7 +203,7 @@ def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path
 
     def attach(rig, k):
         if k == 0:
-            end = time.monotonic() + 60
+            end = time.monotonic() + LOGGER_CEILING
             while not rig.hub.clients:   # the logger's HELLO, repeated until the rig is up
                 assert proc.poll() is None, proc.stderr.read()
                 assert time.monotonic() < end
@@ -189,10 +213,10 @@ def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path
 
     try:
         log, _run, _rig = _hold_run(bench, bus, stand_in(firmware_lib), 60, attach, port)
+        _wait_logger_drained(proc, port)
     finally:
-        time.sleep(2.0)  # let the logger drain its socket
         proc.send_signal(signal.SIGINT)
-        proc.wait(30)
+        proc.wait(LOGGER_CEILING)
     logged = list(can.LogReader(str(logfile)))
     seen = [(can_id, data) for _c, _s, _b, can_id, data in log[state["from"]:]]
     assert len(logged) == len(seen) > 50 * 12

@@ -18,11 +18,12 @@ import pytest
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed")
 from fw_fixtures import firmware, skip_unless  # noqa: E402
-from run_rig import FreeRig  # noqa: E402
+from run_rig import PACE, FreeRig  # noqa: E402
 
 LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
 COLLISION_BOUND = 0.030    # s from the wrench's first cycle to the trip
 SETPOINT_CYCLES = 5        # the firmware's setpoint watchdog at 1 kHz (codegen/watchdog.py)
+MOVE_CYCLES = 4000         # the line task: 3 s of line and 1 s of hold at 1 kHz
 
 
 @pytest.fixture(scope="module")
@@ -315,29 +316,39 @@ def test_a_second_client_watches_a_run(tmp_path, keyed):
 
 def test_ctrl_c_mid_move_holds_then_disarms(fw_cmd, keyed, tmp_path):
     """SIGINT (Ctrl-C) while the arm moves: the run holds, disarms, writes its logs and exits
-    130; the firmware's last reports say IDLE (disarmed), not TRACKING."""
+    130; the firmware's last reports say IDLE (disarmed), not TRACKING.
+
+    The SIGINT goes when the run's progress line first shows a setpoint of the line applied
+    (the firmware tracks it). The move cannot end first: the rig makes up no lost time
+    (max_late), so it runs at most PACE + LATE_CYCLES cycles a second, and the line's
+    MOVE_CYCLES leave the signal over a minute to land."""
+    import re
     import threading
 
     from tvude.host.mav import dialect
     from tvude.host.runlog import read_tlog
+    from tvude.host.sil import LATE_CYCLES
 
     key, key_file = keyed
     out = tmp_path / "out"
-    with FreeRig(fw_cmd, key, tmp_path) as rig:
+    assert (MOVE_CYCLES - LATE_CYCLES) / PACE > 60.0
+    with FreeRig(fw_cmd, key, tmp_path, max_late=LATE_CYCLES) as rig:
         p = _tvude("run", "--link", rig.address, "--key", key_file, "--task", "line",
                    "--out", str(out), "--timeout", "10")
         said: list[str] = []
-        threading.Thread(target=lambda: said.extend(iter(lambda: p.stderr.read(1), "")),
-                         daemon=True).start()
-        end = time.monotonic() + 300
-        while "→ running" not in "".join(said) and time.monotonic() < end and p.poll() is None:
+        reader = threading.Thread(target=lambda: said.extend(iter(lambda: p.stderr.read(1),
+                                                                  "")), daemon=True)
+        reader.start()
+        moving = re.compile(r"\]\s+(\d+\.\d)%")   # the progress bar: % of the line applied
+        end = time.monotonic() + 600                 # a ceiling: the rig and the host start
+        while p.poll() is None and time.monotonic() < end and not any(
+                float(x) > 0 for x in moving.findall("".join(said))):
             time.sleep(0.05)
-        time.sleep(1.0)                       # well into the move (the rig at 50 cycles/s)
         assert p.poll() is None, "".join(said)[-2000:]
         p.send_signal(signal.SIGINT)
         p.wait(timeout=120)
         rig.finish()
-    time.sleep(0.2)
+    reader.join(60)                           # its stderr to the end
     err = "".join(said)
     assert p.returncode == 130, err[-2000:]
     assert "interrupted (Ctrl-C): hold, then disarm" in err and "→ disarmed" in err

@@ -260,11 +260,14 @@ def test_an_address_that_does_not_answer_is_a_clear_error_after_the_timeout():
     from tvude.codegen.errors import ModelError
 
     port = free_port()          # nobody listens there
-    t0 = time.monotonic()
     with ArmLink(f"udp:127.0.0.1:{port}", N, key=os.urandom(32), timeout=1.0) as link, \
             pytest.raises(ModelError) as err:
-        link.connect()
-    took = time.monotonic() - t0
+        link.open()             # the transport (pymavlink's import: seconds, loaded) untimed:
+        t0 = time.monotonic()   # the wait for the HEARTBEAT is what the timeout bounds
+        try:
+            link.connect()
+        finally:
+            took = time.monotonic() - t0
     assert str(err.value) == f"link udp:127.0.0.1:{port}: no HEARTBEAT from the firmware " \
                              "within 1 s"
     assert 1.0 <= took < 2.0

@@ -216,7 +216,12 @@ def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path
         _wait_logger_drained(proc, port)
     finally:
         proc.send_signal(signal.SIGINT)
-        proc.wait(LOGGER_CEILING)
+        try:
+            proc.wait(LOGGER_CEILING)
+        except subprocess.TimeoutExpired:
+            proc.kill()          # not left behind (it ignores SIGINT if started so)
+            proc.wait()
+            raise
     logged = list(can.LogReader(str(logfile)))
     seen = [(can_id, data) for _c, _s, _b, can_id, data in log[state["from"]:]]
     assert len(logged) == len(seen) > 50 * 12

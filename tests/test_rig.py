@@ -128,12 +128,23 @@ def test_stop_from_python_can_stops_every_drive_within_a_cycle(bench, bus, firmw
         if "bus" in client:
             client["bus"].shutdown()
     tau = run.signals["tau_drive"]
-    assert np.all(np.abs(tau[k_stop - 1]) > 0)        # running before
+    # running before: the arm driven, and every drive's feedback free of faults (a fault
+    # latches torque off). Not a non-zero torque on every drive: a joint that carries no load
+    # in the hold (the wrist roll) may be commanded less than the DBC's quantum.
+    assert np.any(np.abs(tau[k_stop - 1]) > 0)
     assert np.all(tau[k_stop:] == 0.0)                 # every drive off from that cycle on
+    before, after = set(), set()
     for cycle, source, _b, can_id, data in log:
         m = db.get_message_by_frame_id(can_id)
-        if source == "rig" and cycle == k_stop + 1 and m.name.startswith("FB_"):
-            assert m.decode(data)["Faults"] & FAULTS["STOPPED"]
+        if source != "rig" or not m.name.startswith("FB_"):
+            continue
+        faults = m.decode(data)["Faults"]
+        if cycle == k_stop - 1 and faults == 0:
+            before.add(m.name)
+        if cycle == k_stop + 1 and faults & FAULTS["STOPPED"]:
+            after.add(m.name)
+    fb = {m.name for m in db.messages if m.name.startswith("FB_")}
+    assert before == fb and after == fb
 
 
 def test_drives_time_out_when_the_firmware_stops_commanding(bench, bus, firmware_lib):

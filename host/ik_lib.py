@@ -11,15 +11,15 @@ generated sources beside it, so they can be read.
 from __future__ import annotations
 
 import ctypes
+import functools
 import platform
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 from tvude.codegen.errors import ModelError
 from tvude.codegen.model import Robot
-from tvude.codegen.toolchain import HOST_FLAGS, build_shared, content_key, load
+from tvude.codegen.toolchain import HOST_FLAGS, build_shared, content_key, find_compiler, load
 
 _P = ctypes.c_void_p
 _D = ctypes.c_double
@@ -30,30 +30,33 @@ _OUT_DTYPES = (("q_des", np.float64), ("qd_des", np.float64), ("qdd_des", np.flo
 _X86_64_V3 = {"avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"}
 
 
-def _cpu_flags() -> tuple[str, ...]:
-    """-march=x86-64-v3 where this CPU has all of it and the compiler knows it: the step's
-    straight-line terms in AVX's three-operand forms take ≈ 10 % fewer instructions. The same
-    bits: each operation is the same IEEE one (no fused multiply-add: -ffp-contract=off, and
-    none is written; tools/plan_bits.py compares the plans)."""
+@functools.cache
+def ik_flags() -> tuple[str, ...]:
+    """The IK library's flags. Loops unrolled: the step's fixed-size loops (the Gram matrix,
+    the checks, the box QP's triangular solves) take ~13 % fewer instructions, no
+    reassociation, the same bits. -march=x86-64-v3 where this CPU has all of it and the
+    compiler knows it: the step's straight-line terms in AVX's three-operand forms take ≈ 10 %
+    fewer instructions, the same bits: each operation is the same IEEE one (no fused
+    multiply-add: -ffp-contract=off, and none is written; tools/plan_bits.py compares the
+    plans). Probed once a process, when a library is first built, not at import."""
+    return (*HOST_FLAGS, "-funroll-loops", *_march())
+
+
+def _march() -> tuple[str, ...]:
     if platform.machine() not in ("x86_64", "AMD64"):
         return ()
     try:
         info = Path("/proc/cpuinfo").read_text()
-    except OSError:
+        gcc = find_compiler("the IK step")
+    except (OSError, ModelError):  # no compiler: the build says so itself
         return ()
     flags = next((set(line.partition(":")[2].split()) for line in info.splitlines()
                   if line.startswith("flags")), set())
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if not _X86_64_V3 <= flags or gcc is None:
+    if not _X86_64_V3 <= flags:
         return ()
     probe = subprocess.run([gcc, "-march=x86-64-v3", "-E", "-x", "c", "-"], input="",
                            capture_output=True, text=True)
     return ("-march=x86-64-v3",) if probe.returncode == 0 else ()
-
-
-# loops unrolled: the step's fixed-size loops (the Gram matrix, the checks, the box QP's
-# triangular solves) take ~13 % fewer instructions; no reassociation, the same bits
-IK_FLAGS = (*HOST_FLAGS, "-funroll-loops", *_cpu_flags())
 
 
 def _address(a: np.ndarray) -> int:
@@ -111,10 +114,10 @@ class IKLibrary:
         if model in _LIBS:  # this process built it already: skip generating it again
             return _LIBS[model]
         files = render(robot, oracles=oracles)
-        key = content_key(files, IK_FLAGS)
+        key = content_key(files, ik_flags())
         if key in _LIBS:
             return _LIBS[key]
-        lib = build_shared(files, SOURCES, "ik", "the generated IK step", IK_FLAGS,
+        lib = build_shared(files, SOURCES, "ik", "the generated IK step", ik_flags(),
                            folder=None if build_dir is None else Path(build_dir))
         _LIBS[key] = _LIBS[model] = IKLibrary(lib, robot.n, NPAR)
         return _LIBS[key]

@@ -10,7 +10,7 @@ import pytest
 from tvude.codegen.ik import BIT, NPAR, SOURCES, render
 from tvude.codegen.toolchain import build_shared
 from tvude.host.ik import CartesianIK
-from tvude.host.ik_lib import IK_FLAGS, IKLibrary
+from tvude.host.ik_lib import IKLibrary, ik_flags
 from tvude.host.trajectory import CartesianLine, Hold, Trajectory
 
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])  # default arm
@@ -43,7 +43,7 @@ def test_shortcut_gives_the_bits_of_the_box_qp(case, default_arm, panda, tmp_pat
     files = render(arm)
     plans = []
     for extra in ((), ("-DTVUDE_IK_NO_SHORTCUT",)):
-        path = build_shared(files, SOURCES, "ik", "the IK step", (*IK_FLAGS, *extra),
+        path = build_shared(files, SOURCES, "ik", "the IK step", (*ik_flags(), *extra),
                             folder=tmp_path)
         plans.append(_plan(arm, IKLibrary(path, arm.n, NPAR), q0, np.array(delta), limits,
                            line))

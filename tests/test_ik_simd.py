@@ -1,7 +1,7 @@
 """The IK step's Gram matrix of J in vector registers (templates/tvude_ik.c, sigma_estimate,
 where the compiler targets AVX) against the same step built without (-DTVUDE_IK_NO_SIMD: the
 entry-by-entry sums), bit for bit, with and without the host's -march; the flags the host
-library is built with (host/ik_lib.py, IK_FLAGS) give the bits of the portable x86-64 build."""
+library is built with (host/ik_lib.py, ik_flags()) give the bits of the portable x86-64 build."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from tvude.codegen.ik import NPAR, SOURCES, render
 from tvude.codegen.toolchain import HOST_FLAGS, build_shared
 from tvude.host.ik import CartesianIK
-from tvude.host.ik_lib import IK_FLAGS, IKLibrary
+from tvude.host.ik_lib import IKLibrary, ik_flags
 from tvude.host.trajectory import CartesianLine, Hold, Trajectory
 
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])  # default arm
@@ -34,7 +34,7 @@ def test_gram_in_vectors_gives_the_bits_of_the_sums(arm, request, tmp_path):
     q0 = QP0 if arm == "panda" else Q0
     files = render(robot)
     plans = []
-    for flags in ((*IK_FLAGS, "-DTVUDE_IK_NO_SIMD"), (*IK_FLAGS, "-mavx"), IK_FLAGS,
+    for flags in ((*ik_flags(), "-DTVUDE_IK_NO_SIMD"), (*ik_flags(), "-mavx"), ik_flags(),
                   PORTABLE):
         path = build_shared(files, SOURCES, "ik", "the IK step", flags, folder=tmp_path)
         plans.append(_plan(robot, IKLibrary(path, robot.n, NPAR), q0,

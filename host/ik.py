@@ -44,8 +44,8 @@ from .trajectory import (
     JointSamples,
     Trajectory,
     as_vector,
+    pose_distance,
     positive,
-    rotation_angle,
 )
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, int]  # q_des, qd_des, qdd_des, status
@@ -317,11 +317,7 @@ class CartesianIK:
         self.ctx.hold(s.T[-1], s.V[-1], s.A[-1], K - tail, out, start + tail)
 
     def _check_start(self, T: np.ndarray, i: int) -> None:
-        here = self.fk(self.ctx.q)
-        if np.array_equal(here, T):  # a path built from the FK of q: no gap, no turn
-            return
-        gap = float(np.linalg.norm(here[:3, 3] - T[:3, 3]))
-        turn = rotation_angle(here[:3, :3].T @ T[:3, :3])
+        gap, turn = pose_distance(self.fk(self.ctx.q), T)
         o = self.options
         if gap > o.tol_pos or turn > o.tol_rot:
             raise ModelError(f"trajectory segment {i + 1} starts {gap * 1e3:.3g} mm / "
@@ -348,11 +344,7 @@ class CartesianIK:
                                      f"[{lo:.4g}, {hi:.4g}]")
 
     def _final_error(self, q, end, kind) -> tuple[float, float]:
-        T = self.fk(q)
-        if kind == "joint":
-            end = self.fk(end)
-        return (float(np.linalg.norm(T[:3, 3] - end[:3, 3])),
-                rotation_angle(T[:3, :3].T @ end[:3, :3]))
+        return pose_distance(self.fk(q), self.fk(end) if kind == "joint" else end)
 
 
 def _check_frame(robot: Robot, frame: str | None) -> None:

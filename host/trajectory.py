@@ -99,6 +99,15 @@ def rotation_angle(R: np.ndarray) -> float:
     return float(np.linalg.norm(so3_log(R)))
 
 
+def pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(|p_B − p_A|, the angle of R_Aᵀ R_B): how far pose B lies from pose A. Equal poses give
+    (0, 0) without the log: R_Aᵀ R_A is exactly symmetric, so its log is exactly 0 anyway."""
+    if np.array_equal(A, B):
+        return 0.0, 0.0
+    return (float(np.linalg.norm(B[:3, 3] - A[:3, 3])),
+            rotation_angle(A[:3, :3].T @ B[:3, :3]))
+
+
 # -- input checks --------------------------------------------------------------------------------
 def positive(value: float, what: str) -> float:
     try:
@@ -477,10 +486,7 @@ class Trajectory:
 
 def _check_meet(a, b, i: int) -> None:
     if a.kind == "cartesian":
-        if np.array_equal(a.end, b.start):  # no gap, no turn (RᵀR's log is 0 exactly)
-            return
-        gap = np.linalg.norm(a.end[:3, 3] - b.start[:3, 3])
-        turn = rotation_angle(a.end[:3, :3].T @ b.start[:3, :3])
+        gap, turn = pose_distance(a.end, b.start)
         if gap > 1e-6 or turn > 1e-6:
             raise ModelError(f"trajectory: segment {i + 1} starts {gap * 1e3:.3g} mm / "
                              f"{turn * 1e3:.3g} mrad away from where segment {i} ends")

@@ -1,7 +1,8 @@
 """The plan's cheaper Python paths against the formulas they replaced, bit for bit: the
 line's samples (component by component) against the (3, N) block formulas, the time grid's
 segments against the direct count, the FK by CasADi's buffer against `robot.fk`, the pose
-check's determinant sign, the C's addresses. tools/plan_bits.py compares whole plans."""
+check's determinant sign, the C's addresses, the pose distance's shortcut for equal poses.
+tools/plan_bits.py compares whole plans."""
 
 from __future__ import annotations
 
@@ -12,7 +13,16 @@ import pytest
 from tvude.codegen.errors import ModelError
 from tvude.host.ik import ToolPose
 from tvude.host.ik_lib import _address
-from tvude.host.trajectory import CartesianLine, Hold, Trajectory, as_pose, skew, so3_exp
+from tvude.host.trajectory import (
+    CartesianLine,
+    Hold,
+    Trajectory,
+    as_pose,
+    pose_distance,
+    rotation_angle,
+    skew,
+    so3_exp,
+)
 
 
 def _blocks(line: CartesianLine, t: np.ndarray):
@@ -103,3 +113,21 @@ def test_addresses_for_the_c():
     ro.flags.writeable = False
     assert _address(ro) == ro.ctypes.data  # no writable buffer: numpy's own address
     assert ctypes.c_double.from_address(_address(a[2:])).value == 8.0
+
+
+def test_pose_distance_of_equal_poses_is_the_formulas_zero():
+    """pose_distance returns (0, 0) for equal poses without the log: the formula gives exactly
+    that there (RᵀR is exactly symmetric), and the formula's values elsewhere."""
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(rng.normal(size=3) * rng.uniform(0, 3))
+        T[:3, 3] = rng.normal(size=3)
+        assert float(np.linalg.norm(T[:3, 3] - T[:3, 3])) == 0.0
+        assert rotation_angle(T[:3, :3].T @ T[:3, :3]) == 0.0
+        assert pose_distance(T, T.copy()) == (0.0, 0.0)
+        U = T.copy()
+        U[:3, :3] = U[:3, :3] @ so3_exp(rng.normal(size=3) * 1e-3)
+        U[:3, 3] += rng.normal(size=3) * 1e-3
+        assert pose_distance(T, U) == (float(np.linalg.norm(U[:3, 3] - T[:3, 3])),
+                                       rotation_angle(T[:3, :3].T @ U[:3, :3]))

@@ -19,8 +19,13 @@ import numpy as np
 
 from .cosim import Run
 from .experiments import Bench, run_one
+from .metrics import tau_chatter
 
 STANDARD_ERRORS = 2.0
+# the seeds of the chatter claim: 100, so that the smallest effect measured (TvUDE's chatter
+# 0.7 % below UDE's at 250 Hz with a delay, with a standard deviation of 1.7-2 % from seed to
+# seed; docs/study.md) passes the rule with a chance of 93 % or more for any other realisation
+CHATTER_SEEDS = range(1, 101)
 
 
 def with_seed(bench: Bench, seed: int) -> Bench:
@@ -89,3 +94,16 @@ def paired_over_seeds(bench: Bench, scenario: str, a: str, b: str, seeds: Sequen
         va.append(measure(runner(seeded, scenario, a)))
         vb.append(measure(runner(seeded, scenario, b)))
     return Paired(tuple(seeds), np.asarray(va), np.asarray(vb))
+
+
+def chatter_over_seeds(bench: Bench, joints: Sequence[int],
+                       seeds: Sequence[int] = CHATTER_SEEDS) -> Paired:
+    """TvUDE's free-motion torque chatter (host/metrics.tau_chatter) summed over `joints`
+    (0-based) against UDE's, paired over `seeds`: the claim that adaptation chatters less than
+    UDE at its constant gain (tests/test_experiments.py, docs/study.md)."""
+    idx = list(joints)
+
+    def summed(run: Run) -> float:
+        return float(tau_chatter(run.signals["tau"])[idx].sum())
+
+    return paired_over_seeds(bench, "free", "tvude", "ude", seeds, summed)

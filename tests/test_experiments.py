@@ -15,18 +15,13 @@ import numpy as np
 import pytest
 from tvude.host.experiments import Settings, prepare, run_experiment, run_one
 from tvude.host.metrics import metrics, tau_chatter
-from tvude.host.seeds import paired_over_seeds
+from tvude.host.seeds import chatter_over_seeds as paired_chatter
 
 PAPER = (1, 2, 4)  # the paper's joints 2, 3, 5 (0-based)
 RATES = (250, 500, 1000, 2000)
 DELAYS = (0, 1, 2)
 CONFIGS = [(r, d) for r in RATES for d in DELAYS]
 SCENARIOS = ["free", "static", "transient"]
-# the noise seeds of a claim made over the sensor noise (host/seeds.py): 100, so that the
-# smallest effect measured (TvUDE's chatter 0.7 % below UDE's at 250 Hz with a delay, with a
-# standard deviation of 1.7-2 % from seed to seed; docs/study.md) passes the rule with a
-# chance of 93 % or more for any other realisation; ≈ 40 s of CPU for the 12 settings
-SEEDS = range(1, 101)
 
 
 @pytest.fixture(scope="module")
@@ -135,20 +130,16 @@ def test_tvude_recovers_faster_than_the_papers_ude(paper_matrix, default_arm, co
         assert kpeak[i] > 1.5 * kmin[i], joint
 
 
-def _summed_chatter(run) -> float:
-    return float(tau_chatter(run.signals["tau"])[list(PAPER)].sum())
-
-
 @pytest.fixture(scope="module")
 def chatter_over_seeds(matrix, benches):
     """(rate, delay) → TvUDE's and UDE-at-κ_max's free-motion chatter summed over joints 2,
-    3, 5, paired over SEEDS (the matrix's bench and plan, only the noise seed changes)."""
+    3, 5, paired over host/seeds.CHATTER_SEEDS (the matrix's bench and plan, only the noise
+    seed changes; ≈ 40 s of CPU for the 12 settings)."""
     done = {}
 
     def over_seeds(config):
         if config not in done:
-            done[config] = paired_over_seeds(benches[config], "free", "tvude", "ude", SEEDS,
-                                             _summed_chatter)
+            done[config] = paired_chatter(benches[config], PAPER)
         return done[config]
     return over_seeds
 

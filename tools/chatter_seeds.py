@@ -18,14 +18,9 @@ from pathlib import Path
 
 from tvude.codegen.model import load_robot
 from tvude.host.experiments import Settings, prepare
-from tvude.host.metrics import tau_chatter
-from tvude.host.seeds import paired_over_seeds
+from tvude.host.seeds import chatter_over_seeds
 
 PAPER = (1, 2, 4)  # the paper's joints 2, 3, 5 (0-based)
-
-
-def summed_chatter(run) -> float:
-    return float(tau_chatter(run.signals["tau"])[list(PAPER)].sum())
 
 
 def _ints(text: str) -> list[int]:
@@ -51,7 +46,7 @@ def main(argv=None) -> int:
                 t0 = time.process_time()
                 bench = prepare(robot, ["free"], ["ude", "tvude"],
                                 Settings(rate=rate, delay_steps=delay), Path(tmp))
-                p = paired_over_seeds(bench, "free", "tvude", "ude", seeds, summed_chatter)
+                p = chatter_over_seeds(bench, PAPER, seeds)
                 cpu = time.process_time() - t0
                 key = f"{rate}Hz-delay{delay}"
                 out[key] = {"seeds": seeds, "tvude": p.a.tolist(), "ude": p.b.tolist(),

@@ -29,8 +29,9 @@ from tvude.codegen.model import load_robot
 from tvude.codegen.params import controller_params
 from tvude.codegen.stability import Loop, critical_gamma
 from tvude.host.experiments import Settings, prepare, run_experiment, run_one
-from tvude.host.metrics import metrics, tau_chatter
-from tvude.host.seeds import STANDARD_ERRORS, paired_over_seeds
+from tvude.host.metrics import metrics
+from tvude.host.seeds import CHATTER_SEEDS as SEEDS
+from tvude.host.seeds import STANDARD_ERRORS, chatter_over_seeds
 
 PAPER_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_pitch")
 RATES = (250, 500, 1000, 2000)
@@ -175,15 +176,9 @@ def comparison_section(robot, work: Path, fair: dict) -> list[str]:
     return lines
 
 
-SEEDS = range(1, 101)  # as tests/test_experiments.py
-
-
 def seeds_section(robot, work: Path) -> list[str]:
     """TvUDE's free-motion chatter against UDE at κ_max over noise seeds (host/seeds.py)."""
     paper_idx = [robot.joint_names.index(j) for j in PAPER_JOINTS]
-
-    def summed(run):
-        return float(tau_chatter(run.signals["tau"])[paper_idx].sum())
 
     lines = ["", "### Chatter over the sensor noise's seeds", "",
              f"The same comparison of chatter (free motion, summed over joints 2, 3, 5) at "
@@ -200,7 +195,7 @@ def seeds_section(robot, work: Path) -> list[str]:
             print(f"  seeds {rate} Hz, delay {d}", file=sys.stderr)
             bench = prepare(robot, ["free"], ["ude", "tvude"],
                             Settings(rate=rate, delay_steps=d), work)
-            p = paired_over_seeds(bench, "free", "tvude", "ude", SEEDS, summed)
+            p = chatter_over_seeds(bench, paper_idx, SEEDS)
             lines.append(
                 f"| {rate} | {d} | {p.b.mean():.4f} | {p.a.mean():.4f} | "
                 f"{100 * p.mean:+.2f} % ± {100 * p.standard_error:.2f} % | "

@@ -124,19 +124,21 @@ static double normal_tail(uint64_t *s, int negative) {
     return negative ? x - ZIG_R : ZIG_R - x;
 }
 
-/* a point outside the box of layer i: in the wedge or, in the base layer, the tail (rare: not
- * static, so that it stays out of line and the common case needs no registers saved) */
-double plant_gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u);
+/* a point outside the box of layer i: in the wedge or, in the base layer, the tail (rare: out
+ * of line, so that the common case needs no registers saved; static, so that the FMU's
+ * library exports nothing more) */
+static double gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u)
+    __attribute__((noinline));
 
 static double gauss(uint64_t *s, const double *x, const double *ratio) {
     const uint64_t z = next64(s);
     const int i = (int)(z & (ZIG_C - 1));                                   /* bits 0-7 */
     const double u = ((double)(int64_t)(z >> 11) + 0.5) * 0x1p-52 - 1.0; /* 11-63: (-1, 1) */
     if (fabs(u) < ratio[i]) return u * x[i]; /* inside the layer's box under the curve */
-    return plant_gauss_edge(s, x, ratio, i, u);
+    return gauss_edge(s, x, ratio, i, u);
 }
 
-double plant_gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u) {
+static double gauss_edge(uint64_t *s, const double *x, const double *ratio, int i, double u) {
     double xu, f0, f1;
     if (i == 0) return normal_tail(s, u < 0);
     xu = u * x[i]; /* under the density? f0 = f(x_i) / f(xu), f1 = f(x_{i+1}) / f(xu) */
@@ -444,7 +446,8 @@ static void sense(ModelData *m, double dt, int first) {
     int k, slot, out;
     m->head = first ? 0 : (m->head + 1) % (MODEL_MAX_DELAY + 1);
     for (k = 0; k < N; ++k) {
-        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * gauss(&m->rng, m->zig_x, m->zig_ratio),
+        const double noise_q = gauss(&m->rng, m->zig_x, m->zig_ratio);
+        const double qm = quantise(m->q[k] + m->r[R_NOISE_Q + k] * noise_q,
                                    m->r[R_ENCODER_RESOLUTION + k]);
         double v = first ? m->qd[k] : (qm - m->q_raw_prev[k]) / dt;
         v += m->r[R_NOISE_QD + k] * gauss(&m->rng, m->zig_x, m->zig_ratio);

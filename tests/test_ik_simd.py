@@ -1,7 +1,6 @@
-"""The IK step's Gram matrix of J in vector registers (templates/tvude_ik.c, sigma_estimate,
-where the compiler targets AVX) against the same step built without (-DTVUDE_IK_NO_SIMD: the
-entry-by-entry sums), bit for bit, with and without the host's -march; the flags the host
-library is built with (host/ik_lib.py, ik_flags()) give the bits of the portable x86-64 build."""
+"""The flags the host's IK library is built with (host/ik_lib.py, ik_flags(): -march where the
+CPU has it) and AVX alone give the bits of the portable x86-64 build: the instruction set
+changes no operation (no fused multiply-add, no reassociation)."""
 
 from __future__ import annotations
 
@@ -29,18 +28,17 @@ def _plan(robot, lib: IKLibrary, q0, delta):
 
 
 @pytest.mark.parametrize("arm", ["default_arm", "panda"])
-def test_gram_in_vectors_gives_the_bits_of_the_sums(arm, request, tmp_path):
+def test_host_instruction_sets_give_the_portable_bits(arm, request, tmp_path):
     robot = request.getfixturevalue(arm)
     q0 = QP0 if arm == "panda" else Q0
     files = render(robot)
     plans = []
-    for flags in ((*ik_flags(), "-DTVUDE_IK_NO_SIMD"), (*ik_flags(), "-mavx"), ik_flags(),
-                  PORTABLE):
+    for flags in (PORTABLE, (*PORTABLE, "-mavx"), ik_flags()):
         path = build_shared(files, SOURCES, "ik", "the IK step", flags, folder=tmp_path)
         plans.append(_plan(robot, IKLibrary(path, robot.n, NPAR), q0,
                            np.array([-0.15, -0.05, -0.2])))
     ref = plans[0]
-    assert np.unique(ref.sigma).size > 500  # σ changes along the move: the Gram is exercised
+    assert np.unique(ref.sigma).size > 500  # σ changes along the move: every term exercised
     for other in plans[1:]:
         for name in FIELDS:
             assert getattr(other, name).tobytes() == getattr(ref, name).tobytes(), name

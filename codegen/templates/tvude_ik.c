@@ -35,38 +35,6 @@ static int not_nan(const tvude_real *v, int m) {
 static tvude_real sigma_estimate(const tvude_real *J) {
     tvude_real A[TVUDE_IK_GRAM][TVUDE_IK_GRAM], best = 0;
     int a, b, k, m = TVUDE_IK_GRAM;
-#if TVUDE_IK_N >= 6 && defined(__GNUC__) && defined(__AVX__) && !defined(TVUDE_IK_NO_SIMD)
-    /* J Jᵀ as the sum of the columns' outer products, column after column: each entry's sum
-     * in the same order (k = 0, 1, ...) as entry by entry below, the same bits, with a
-     * column of the Gram matrix in two vector registers (entries 0-3 and 4-5): 12 vector
-     * multiply-adds a column of J (two roundings each, no fusion: -ffp-contract=off)
-     * instead of 36 scalar ones */
-    typedef tvude_real v4 __attribute__((vector_size(4 * sizeof(tvude_real))));
-    typedef tvude_real v2 __attribute__((vector_size(2 * sizeof(tvude_real))));
-    v4 top[6];
-    v2 low[6];
-#pragma GCC unroll 6
-    for (b = 0; b < 6; b++) {
-        top[b] = (v4){0, 0, 0, 0};
-        low[b] = (v2){0, 0};
-    }
-    for (k = 0; k < TVUDE_IK_N; k++) {
-        const tvude_real *col = J + 6 * k;
-        v4 c4;
-        v2 c2;
-        memcpy(&c4, col, sizeof c4);
-        memcpy(&c2, col + 4, sizeof c2);
-#pragma GCC unroll 6
-        for (b = 0; b < 6; b++) {
-            top[b] += c4 * col[b];
-            low[b] += c2 * col[b];
-        }
-    }
-#pragma GCC unroll 12
-    for (a = 0; a < m; a++)
-#pragma GCC unroll 12
-        for (b = 0; b <= a; b++) A[a][b] = a < 4 ? top[b][a] : low[b][a - 4];
-#else
 #pragma GCC unroll 12
     for (a = 0; a < m; a++) {
 #pragma GCC unroll 12
@@ -80,7 +48,6 @@ static tvude_real sigma_estimate(const tvude_real *J) {
             A[a][b] = s;
         }
     }
-#endif
 #pragma GCC unroll 12
     for (a = 0; a < m; a++) {
 #pragma GCC unroll 12

@@ -126,8 +126,9 @@ def test_pose_distance_of_equal_poses_is_the_formulas_zero():
         assert float(np.linalg.norm(T[:3, 3] - T[:3, 3])) == 0.0
         assert rotation_angle(T[:3, :3].T @ T[:3, :3]) == 0.0
         assert pose_distance(T, T.copy()) == (0.0, 0.0)
-        U = T.copy()
-        U[:3, :3] = U[:3, :3] @ so3_exp(rng.normal(size=3) * 1e-3)
-        U[:3, 3] += rng.normal(size=3) * 1e-3
-        assert pose_distance(T, U) == (float(np.linalg.norm(U[:3, 3] - T[:3, 3])),
-                                       rotation_angle(T[:3, :3].T @ U[:3, :3]))
+        turned, moved = T.copy(), T.copy()  # only turned, then only moved
+        turned[:3, :3] = turned[:3, :3] @ so3_exp(rng.normal(size=3) * 1e-3)
+        moved[:3, 3] += rng.normal(size=3) * 1e-3
+        for U in (turned, moved):
+            assert pose_distance(T, U) == (float(np.linalg.norm(U[:3, 3] - T[:3, 3])),
+                                           rotation_angle(T[:3, :3].T @ U[:3, :3]))

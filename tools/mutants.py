@@ -178,6 +178,10 @@ MUTANTS: tuple[Mutant, ...] = (
     M("plant-disturbance-sign", "fmu/plant.py",
       "d = rnea(chain, angles, qd, qdd_in) - tau", "d = tau - rnea(chain, angles, qd, qdd_in)",
       ("tests/test_fmu.py::test_payload_release_steps_d",)),
+    M("pose-distance-shortcut-on-position-only", "host/trajectory.py",
+      "    if np.array_equal(A, B):\n        return 0.0, 0.0",
+      "    if np.array_equal(A[:3, 3], B[:3, 3]):\n        return 0.0, 0.0",
+      ("tests/test_plan_glue.py::test_pose_distance_of_equal_poses_is_the_formulas_zero",)),
     # the noise's ziggurat: the box (most variates), the tail's sign, the wedge's test, the
     # layer's bits apart from the uniform's (its low bits shared are invisible: 2^-45 of u)
     M("plant-noise-half-variance", "fmu/templates/plant_model.c",

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.generator.mavcrc import x25crc
 from tvude.codegen.mavlink import FIRMWARE_MESSAGES, FIRMWARE_SYSID
-from tvude.host import mav
+from tvude.host.wire import mavlink_dialect as mav
 
 RX_LEN = 1024            # the firmware's datagram buffer: a longer datagram is dropped
 TS_MAX = (1 << 48) - (1 << 40)   # a signed timestamp from here on: refused (would wrap)

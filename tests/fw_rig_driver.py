@@ -1,9 +1,9 @@
 """Test-side stand-in for the rig (RIG_CONTRACT §2–§3): a minimal CPython driver that plays
 the hub, the drives and the host's MAVLink link against the firmware running under the real
-unix MicroPython. Not the real rig (host/rig.py, whose own tests run the firmware in it): just
-enough to drive one cycle at a time and see what the firmware sent. Bus frames are the
-generated DBC's, encoded and decoded with cantools (fw_frames); link frames are pymavlink's
-(mavgen's module of the dialect), signed with KEY.
+unix MicroPython. Not the real rig (host/rig/firmware_rig.py, whose own tests run the
+firmware in it): just enough to drive one cycle at a time and see what the firmware sent.
+Bus frames are the generated DBC's, encoded and decoded with cantools (fw_frames); link
+frames are pymavlink's (mavgen's module of the dialect), signed with KEY.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import fw_frames
-from tvude.host import mav
+from tvude.host.wire import mavlink_dialect as mav
 
 HEADER = struct.Struct("<2sBBBBII")
 F_CONTROL = 0x10

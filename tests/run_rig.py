@@ -2,7 +2,7 @@
 MicroPython, a process of its own), the drive emulator and the plant FMU stepped as fast as
 the firmware answers (at most the control rate), its MAVLink served by the firmware's own link
 socket; the joints braked while every drive is disabled (as a real arm's brakes hold it before
-it is armed). It stands in for host/sil.py's SilService where that is not there; the run
+it is armed). It stands in for host/rig/sil_service.py's SilService where that is not there; the run
 connects to `address` as to an arm. A process, not a thread: the rig's Python and the host's
 would share one interpreter lock and starve the setpoint stream."""
 
@@ -22,9 +22,9 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
     from tvude.codegen.model import load_robot
-    from tvude.host.experiments import Settings, prepare, run_setup
-    from tvude.host.plant import PlantFMU
-    from tvude.host.rig import DONE, SYNC, Rig, control
+    from tvude.host.rig.firmware_rig import DONE, SYNC, Rig, control
+    from tvude.host.sim.bench import Settings, prepare, run_setup
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     robot = load_robot(*robot_args)
     bench = prepare(robot, ["free"], ["tvude"], Settings(rate=rate), Path(work) / "bench")
@@ -96,7 +96,7 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
                     if ahead > 0:
                         time.sleep(ahead)
                     elif max_late is not None and -ahead > max_late / pace:
-                        start -= ahead + max_late / pace   # lost, not sprinted (host/sil.py)
+                        start -= ahead + max_late / pace   # lost, not sprinted (rig/sil_service.py)
             except Exception as exc:  # noqa: BLE001 - reported to the test
                 error = f"{type(exc).__name__}: {exc}"
             outbox.put(("done", np.array(q_log), applied, error, rig.cycle))

@@ -1,4 +1,4 @@
-"""The collision watch's constants derived from the loop (host/collision_calibration.py): the
+"""The collision watch's constants derived from the loop (host/run/collision_calibration.py): the
 floor is a jump of d at every rate, the confirmation a time, the encoders' counts no
 collision."""
 
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from tvude.codegen.stability import Loop, measurement_step_response
-from tvude.host.collision_calibration import (
+from tvude.host.run.collision_calibration import (
     CollisionCalibration,
     _horizon,
     quantisation_floor,
@@ -17,7 +17,7 @@ from tvude.host.collision_calibration import (
     robot_calibration,
     step_gain,
 )
-from tvude.host.supervisor import CollisionDetector, CollisionSettings, ewma
+from tvude.host.run.supervisor import CollisionDetector, CollisionSettings, ewma
 
 RATES = (250.0, 500.0, 1000.0, 2000.0)
 
@@ -116,10 +116,10 @@ def test_twelve_bit_counts_stay_below_the_noise_floor(default_arm, tmp_path, rat
     on) with 12-bit encoders: the residual the counts make on each joint stays below the
     derived floor — and passes the old floor (0.35 τ_max), which made the false collision of
     the fault matrix's `quantisation` cell at 2 kHz."""
-    from tvude.host.collision_calibration import bench_calibration
-    from tvude.host.cosim import Setpoints, simulate
-    from tvude.host.experiments import Settings, prepare, run_setup
-    from tvude.host.plant import PlantFMU
+    from tvude.host.run.collision_calibration import bench_calibration
+    from tvude.host.sim.bench import Settings, prepare, run_setup
+    from tvude.host.sim.cosim import Setpoints, simulate
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     q12 = 2 * math.pi / 4096
     bench = prepare(default_arm, ["static"], ["ude"], Settings(rate=rate), tmp_path)

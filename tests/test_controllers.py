@@ -8,7 +8,7 @@ from helpers import TURNTABLE_URDF
 from tvude.codegen.core import generate_core
 from tvude.codegen.model import load_robot
 from tvude.codegen.params import controller_params
-from tvude.host.corelib import CoreLibrary
+from tvude.host.sim.core_library import CoreLibrary
 
 # the one-joint turntable (tests/helpers.py): P = M q̇, H = 0, the plant integrates exactly
 T = 1e-3

@@ -17,7 +17,7 @@ from tvude.codegen.controller import CONTROLLERS, build_derive, build_gravity, b
 from tvude.codegen.core import generate_core
 from tvude.codegen.names import DIAG, Mode, Status
 from tvude.codegen.params import controller_params
-from tvude.host.corelib import CoreLibrary
+from tvude.host.sim.core_library import CoreLibrary
 
 SINGLE_BOUND = 1e-5  # documented bound, |τ_single − τ| ≤ 1e-5·max(1, |τ|); measured 2.5e-6
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,7 +1,7 @@
 """The co-simulation's loop in C against its oracle, the same loop in Python: the same bits.
 
 Both drive the same plant FMU (its fmi2 functions) and the same generated core; the C loop
-(host/templates/tvude_cosim.c) must make the same calls in the same order with the same
+(host/sim/templates/tvude_cosim.c) must make the same calls in the same order with the same
 values, so every logged signal, the status words and the plant's time must be equal to the
 last bit — over the three scenarios and controllers, several rates and delays, plant events
 (the payload, the tip wrench, several at one step, one never due), progress reports, and the
@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tvude.codegen.errors import ModelError
-from tvude.host import cosim
-from tvude.host.cosim import Event, simulate
-from tvude.host.experiments import Settings, prepare, run_one, run_setup
-from tvude.host.plant import PlantError, PlantFMU
+from tvude.host.sim import cosim
+from tvude.host.sim.bench import Settings, prepare, run_one, run_setup
+from tvude.host.sim.cosim import Event, simulate
+from tvude.host.sim.plant_fmu import PlantError, PlantFMU
 
 SCENARIOS = ("free", "static", "transient")
 CONTROLLERS = ("pd", "ude", "tvude")
@@ -123,12 +123,12 @@ def test_a_refused_step_fails_both_alike(benches):
 
 def test_the_loop_source_is_deterministic_and_names_itself():
     from tvude.codegen import __version__
-    from tvude.host.cosim_c import CLoop, sources
+    from tvude.host.sim.cosim_loop import CLoop, sources
 
     a, b = sources(), sources()
     assert a == b
     head = a["tvude_cosim.c"].splitlines()[0]
-    assert f"tvude {__version__}" in head and "host/templates/tvude_cosim.c" in head
+    assert f"tvude {__version__}" in head and "host/sim/templates/tvude_cosim.c" in head
     assert "malloc" not in a["tvude_cosim.c"]
     CLoop.get()  # built with the host flags: -Wall -Wextra -Werror -pedantic
 
@@ -147,7 +147,7 @@ def test_the_default_engine_is_the_c_loop(benches, monkeypatch):
 
 
 def test_a_reused_plant_instance_starts_afresh(benches):
-    """Closed PlantFMUs leave their instance, fmi2Reset, to the next one (host/plant.py): a
+    """Closed PlantFMUs leave their instance, fmi2Reset, to the next one (host/sim/plant_fmu.py): a
     run after another with different parameters and events gives the first run's bits, and
     the messages of one instance's user do not reach the next one's log."""
     bench = benches[(1000, 1)]

@@ -17,9 +17,9 @@ import pytest
 from oracles import pin_twin
 from plant_setups import QUIET, nominal, plant_fmu
 from scipy.integrate import solve_ivp
-from tvude.host.corelib import CoreLibrary
-from tvude.host.cosim import Setpoints, simulate
-from tvude.host.plant import PlantFMU
+from tvude.host.sim.core_library import CoreLibrary
+from tvude.host.sim.cosim import Setpoints, simulate
+from tvude.host.sim.plant_fmu import PlantFMU
 
 POSE = np.array([0.3, 0.7, -0.9, 0.4, 0.6, -0.2])
 STEP = np.array([0.02, -0.03, 0.04, -0.02, 0.03, 0.05])

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from helpers import UR5, arr, rel_err
 from tvude.codegen.model import DEFAULT_URDF, load_robot
-from tvude.host.model_info import reach
+from tvude.host.motion.workspace import reach
 
 
 def test_default_arm_character(default_arm):

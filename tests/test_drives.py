@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from tvude.codegen.bus import bus_definition, write_bus
 from tvude.codegen.model import load_robot
-from tvude.host.drives import (
+from tvude.host.rig.drives import (
     ENABLED,
     INTERNAL,
     LIMITED,

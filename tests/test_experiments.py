@@ -13,9 +13,10 @@ import sys
 
 import numpy as np
 import pytest
-from tvude.host.experiments import Settings, prepare, run_experiment, run_one
-from tvude.host.metrics import metrics, tau_chatter
-from tvude.host.seeds import chatter_over_seeds as paired_chatter
+from tvude.host.report.metrics import metrics, tau_chatter
+from tvude.host.sim.bench import Settings, prepare, run_one
+from tvude.host.study.experiments import run_experiment
+from tvude.host.study.seeds import chatter_over_seeds as paired_chatter
 
 PAPER = (1, 2, 4)  # the paper's joints 2, 3, 5 (0-based)
 RATES = (250, 500, 1000, 2000)
@@ -150,7 +151,7 @@ def test_adaptation_lies_between_the_constant_gains(matrix, paper_matrix, chatte
     """What adaptation buys, measured: in free motion TvUDE tracks better than UDE at its
     κ_min (the paper's UDE), with less torque chatter than UDE at its cap κ_max (the best safe
     constant gain) over joints 2, 3 and 5 together. The chatter over 100 noise seeds, by
-    host/seeds.py's rule (the mean paired difference below zero by 2 standard errors): at
+    host/study/seeds.py's rule (the mean paired difference below zero by 2 standard errors): at
     250 Hz with a delay the difference is about 1 %, its spread from seed to seed 2 %, and
     one seed's sign decides nothing (docs/study.md, section 3)."""
     fair, paper = matrix[config][1], paper_matrix[config]
@@ -192,7 +193,7 @@ def test_transient_posture_loads_every_paper_joint_beyond_breakaway(default_arm)
     """The release changes the gravity load on joints 2, 3 and 5 by more than the true arm's
     breakaway friction there, so none of them is held by stiction (issue: joint 5 was)."""
     from tvude.fmu.plant import default_plant_values
-    from tvude.host.experiments import experiment_defaults
+    from tvude.host.sim.bench import experiment_defaults
 
     s = experiment_defaults(default_arm, Settings())
     q = np.asarray(s.q_transient)

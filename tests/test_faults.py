@@ -25,8 +25,8 @@ import json
 import numpy as np
 import pytest
 from fw_fixtures import firmware, skip_unless
-from tvude.host import faults
-from tvude.host.experiments import Settings, prepare
+from tvude.host.sim.bench import Settings, prepare
+from tvude.host.study import faults
 
 CONTROLLER = "tvude"
 

@@ -36,8 +36,8 @@ import numpy as np
 from fw_fixtures import skip_unless
 from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot
-from tvude.host import faults
-from tvude.host.experiments import Settings, prepare
+from tvude.host.sim.bench import Settings, prepare
+from tvude.host.study import faults
 
 CONTROLLER = "tvude"
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot
-from tvude.host import faults
+from tvude.host.study import faults
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_the_saturation_clip_holds_the_arm_and_bites_the_motion(arm):
 def test_the_summary_counts_the_cells_without_a_reference():
     """A column whose fault-free run did not track is ✗ throughout (nothing to judge by),
     and the summary says how many and whose, apart from the cells that failed."""
-    from tvude.host.faults import Cell, markdown
+    from tvude.host.study.faults import Cell, markdown
 
     cells = [Cell("fault_free", "pd", "track", "held before", 0.15, [], False, 0),
              Cell("bus_off", "pd", "fault", "no reference", 0.15, [], False, 0),

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 from fw_fixtures import firmware, robot_and_params, skip_unless
-from tvude.host import mav
-from tvude.host.link import setpoint_on_wire
+from tvude.host.wire import mavlink_dialect as mav
+from tvude.host.wire.link import setpoint_on_wire
 
 READER = Path(__file__).with_name("fw_link_reader.py")   # the frame-by-frame reference
 

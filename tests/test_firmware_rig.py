@@ -129,7 +129,7 @@ def test_setpoint_stream_stopped_holds_within_the_bound(rig):
 def test_only_a_signed_heartbeat_feeds_the_host_watchdog(rig):
     """A ground station watching beside the host sends unsigned HEARTBEATs: they must not keep
     an arm whose host died from holding on HOST_LOST (1.5 s without the host's HEARTBEAT)."""
-    from tvude.host import mav
+    from tvude.host.wire import mavlink_dialect as mav
 
     tracking(rig)
     rig.heartbeats = False                     # the host stops; the watcher goes on

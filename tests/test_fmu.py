@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 from tvude.codegen.model import load_robot
 from tvude.fmu.package import build_fmu
 from tvude.fmu.plant import plant_values, true_robot
-from tvude.host.plant import PlantError, PlantFMU
+from tvude.host.sim.plant_fmu import PlantError, PlantFMU
 
 QUIET = {"friction": False, "noise_q": 0.0, "noise_qd": 0.0, "encoder_resolution": 0.0}
 POSE = [0.3, 0.7, -0.9, 0.4, 0.6, -0.2]

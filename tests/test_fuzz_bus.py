@@ -1,6 +1,6 @@
 """Fuzzing the CAN decoders: the generated codec (codegen/templates/tvude_bus.py.in) under
 CPython and under the real MicroPython, and the emulated drives' frame handler
-(host/drives.py). Any payload of a frame's length decodes to what cantools decodes from the
+(host/rig/drives.py). Any payload of a frame's length decodes to what cantools decodes from the
 generated DBC (the independent oracle), finite; any id, bus and length reaching the drives
 is handled (ignored, counted as unknown or malformed, or applied) without an exception, and
 leaves them able to run the next cycle. The codec's contract is a frame of the DBC's length:
@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from tvude.codegen.bus import bus_definition, write_bus
 from tvude.codegen.model import load_robot
-from tvude.host.drives import DriveEmulator
+from tvude.host.rig.drives import DriveEmulator
 
 BUDGET = settings(max_examples=300, deadline=10_000,  # generous: a loaded machine
                   suppress_health_check=[HealthCheck.function_scoped_fixture])

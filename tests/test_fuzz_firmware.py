@@ -26,8 +26,8 @@ from fw_rig_driver import KEY, Rig, summary_fields
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context, event
-from tvude.host import mav
-from tvude.host.link import setpoint_on_wire
+from tvude.host.wire import mavlink_dialect as mav
+from tvude.host.wire.link import setpoint_on_wire
 
 N = 6
 Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]

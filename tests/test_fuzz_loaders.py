@@ -158,7 +158,7 @@ def _use_config(robot):
     from tvude.codegen.gains import stability_settings
     from tvude.codegen.params import controller_params
     from tvude.fmu.plant import plant_values
-    from tvude.host.experiments import Settings, experiment_defaults
+    from tvude.host.sim.bench import Settings, experiment_defaults
 
     stab = stability_settings(robot)
     controller_params(robot)

@@ -1,4 +1,4 @@
-"""Fuzzing the task reader (host/tasks.py parse_task): `--task` strings (line, joint:J=...,
+"""Fuzzing the task reader (host/run/tasks.py parse_task): `--task` strings (line, joint:J=...,
 paths) and task files (TOML waypoints), random and built from the format's keys with nasty
 values. A rejection is one line of ModelError naming the task (and for a file, the file and
 the waypoint or key); anything else raised is a finding. An accepted task has finite joint
@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_fuzz_loaders import BUDGET, NASTY, TOML_VALUE, _toml_literal
 from tvude.codegen.errors import ModelError
-from tvude.host.tasks import Task, parse_task
+from tvude.host.run.tasks import Task, parse_task
 
 
 def _event(text: str) -> None:
@@ -38,7 +38,7 @@ def _parse(spec: str, robot, prefix: str) -> Task | None:
 
 
 def _check_accepted(task: Task, robot) -> None:
-    from tvude.host.model_info import reach
+    from tvude.host.motion.workspace import reach
 
     lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
     for j, v in task.partial.items():
@@ -144,7 +144,7 @@ def test_found_task_strings_are_one_line_errors(default_arm, spec, message):
 
 @pytest.fixture(scope="module")
 def ik(default_arm):
-    from tvude.host.ik import CartesianIK
+    from tvude.host.motion.cartesian_ik import CartesianIK
 
     return CartesianIK(default_arm, rate_hz=250.0)
 
@@ -156,7 +156,7 @@ def test_fuzz_accepted_tasks_plan_within_limits(default_arm, ik, tmp_path_factor
     pose within them), accepted; planned from a random start within the limits: setpoints
     finite and within the joint limits, ending at a joint waypoint, or a one-line ModelError
     naming a waypoint (unreachable, or the plan leaves the limits)."""
-    from tvude.host.tasks import plan_task
+    from tvude.host.run.tasks import plan_task
 
     lo, hi = np.asarray(default_arm.q_min), np.asarray(default_arm.q_max)
     n = default_arm.n
@@ -195,7 +195,7 @@ def test_found_a_too_fast_waypoint_is_named(default_arm, ik, tmp_path):
     """Found by test_fuzz_accepted_tasks_plan_within_limits: a joint waypoint too far for its
     duration was refused by the IK as "trajectory segment 1 ...", naming neither the file
     nor the waypoint."""
-    from tvude.host.tasks import plan_task
+    from tvude.host.run.tasks import plan_task
 
     path = tmp_path / "task.toml"
     path.write_text("[[waypoint]]\nq = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]\nduration = 0.05\n")

@@ -18,10 +18,10 @@ from scipy.optimize import lsq_linear
 from scipy.spatial.transform import Rotation
 from tvude.codegen.errors import ModelError
 from tvude.codegen.ik import BIT, PAR, build_ik_rate, build_ik_terms, default_par, so3_log
-from tvude.host.ik import CartesianIK, ClampingIK, IKOptions
-from tvude.host.ik_lib import IKLibrary
-from tvude.host.trajectory import CartesianLine, Hold, JointMove, Trajectory
-from tvude.host.trajectory import so3_log as np_log
+from tvude.host.motion.cartesian_ik import CartesianIK, ClampingIK, IKOptions
+from tvude.host.motion.ik_library import IKLibrary
+from tvude.host.motion.trajectory import CartesianLine, Hold, JointMove, Trajectory
+from tvude.host.motion.trajectory import so3_log as np_log
 
 RATE = 1000.0
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])  # default arm, a bent, well-conditioned pose
@@ -295,7 +295,7 @@ def test_a_hold_stops_stepping_at_the_fixed_point_with_the_same_bits(default_arm
                                                                      monkeypatch):
     """`run` over a line and a long hold: every setpoint equals that of the C stepping every
     row, and fewer rows were stepped (the hold reached the IK's fixed point)."""
-    from tvude.host import ik_lib
+    from tvude.host.motion import ik_library as ik_lib
 
     planner = cls(default_arm, RATE)
     line = CartesianLine.from_robot(default_arm, Q0, np.asarray(default_arm.fk(Q0))[:3, 3]

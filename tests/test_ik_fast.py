@@ -16,7 +16,7 @@ from tvude.codegen.ik import (
     build_ik_terms,
     default_par,
 )
-from tvude.host.ik_lib import IKLibrary
+from tvude.host.motion.ik_library import IKLibrary
 
 
 def _cases(robot, count: int, seed: int):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tvude.codegen.ik import build_ik_terms
-from tvude.host.ik import CartesianIK
+from tvude.host.motion.cartesian_ik import CartesianIK
 
 RATE = 1000.0
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])

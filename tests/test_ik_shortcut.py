@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from tvude.codegen.ik import BIT, NPAR, SOURCES, render
 from tvude.codegen.toolchain import build_shared
-from tvude.host.ik import CartesianIK
-from tvude.host.ik_lib import IKLibrary, ik_flags
-from tvude.host.trajectory import CartesianLine, Hold, Trajectory
+from tvude.host.motion.cartesian_ik import CartesianIK
+from tvude.host.motion.ik_library import IKLibrary, ik_flags
+from tvude.host.motion.trajectory import CartesianLine, Hold, Trajectory
 
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])  # default arm
 QP0 = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8])  # panda

@@ -1,6 +1,6 @@
-"""The flags the host's IK library is built with (host/ik_lib.py, ik_flags(): -march where the
-CPU has it) and AVX alone give the bits of the portable x86-64 build: the instruction set
-changes no operation (no fused multiply-add, no reassociation)."""
+"""The flags the host's IK library is built with (host/motion/ik_library.py, ik_flags():
+-march where the CPU has it) and AVX alone give the bits of the portable x86-64 build: the
+instruction set changes no operation (no fused multiply-add, no reassociation)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from tvude.codegen.ik import NPAR, SOURCES, render
 from tvude.codegen.toolchain import HOST_FLAGS, build_shared
-from tvude.host.ik import CartesianIK
-from tvude.host.ik_lib import IKLibrary, ik_flags
-from tvude.host.trajectory import CartesianLine, Hold, Trajectory
+from tvude.host.motion.cartesian_ik import CartesianIK
+from tvude.host.motion.ik_library import IKLibrary, ik_flags
+from tvude.host.motion.trajectory import CartesianLine, Hold, Trajectory
 
 Q0 = np.array([0.3, 0.6, 0.9, 0.2, 0.7, 0.1])  # default arm
 QP0 = np.array([0.0, -0.4, 0.0, -2.2, 0.0, 1.8, 0.8])  # panda

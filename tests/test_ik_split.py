@@ -12,7 +12,7 @@ from test_ik_fast import _cases
 from tvude.codegen.emit import program
 from tvude.codegen.ik import build_ik_step_rate, build_ik_step_split, build_ik_step_terms
 from tvude.codegen.split import split_early
-from tvude.host.ik_lib import IKLibrary
+from tvude.host.motion.ik_library import IKLibrary
 
 
 def test_split_early_moves_only_the_early_work():

@@ -10,8 +10,8 @@ import socket
 
 import numpy as np
 from tvude.codegen.mavlink import load_dialect
-from tvude.host import mav
-from tvude.host.link import SETPOINT_WIRE, ArmLink, setpoint_on_wire
+from tvude.host.wire import mavlink_dialect as mav
+from tvude.host.wire.link import SETPOINT_WIRE, ArmLink, setpoint_on_wire
 
 KEY = bytes(range(7, 39))
 N = 6
@@ -56,7 +56,7 @@ def test_setpoint_on_wire_keeps_nonfinite_values_and_overflows_to_infinity():
 
 def test_the_experiments_plan_is_made_of_wire_values(tmp_path):
     from tvude.codegen.model import load_robot
-    from tvude.host.experiments import Settings, experiment_defaults, plan_setpoints
+    from tvude.host.sim.bench import Settings, experiment_defaults, plan_setpoints
 
     robot = load_robot()
     s = experiment_defaults(robot, Settings(duration=0.3, settle=0.05, move_time=0.2))

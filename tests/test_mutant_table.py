@@ -26,7 +26,7 @@ def test_the_table_covers_every_part_and_issue_15s_blind_spots():
     assert {"codegen", "fmu", "host"} <= parts
     files = {m.file for m in table}
     for f in ("codegen/torque_law.py", "codegen/rnea.py", "codegen/emit.py", "codegen/ik.py",
-              "fmu/plant.py", "fmu/templates/plant_model.c", "host/cosim.py"):
+              "fmu/plant.py", "fmu/templates/plant_model.c", "host/sim/cosim.py"):
         assert f in files, f
     blind = [m for m in table if m.blind_spot]
     assert len(blind) == 6 and all(len(m.tests) == 1 for m in blind)

@@ -28,8 +28,12 @@ def test_regular_wheel_installs_and_runs(tmp_path):
     (wheel,) = wheels.glob("tvude-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for needed in ("tvude/codegen/model.py", "tvude/codegen/robots/default_arm.urdf",
-                   "tvude/codegen/robots/default_arm.toml", "tvude/host/cli.py",
-                   "tvude/fmu/__init__.py"):
+                   "tvude/codegen/robots/default_arm.toml", "tvude/fmu/__init__.py",
+                   "tvude/host/sim/templates/tvude_cosim.c"):
+        assert needed in names, needed
+    # every module of host/'s subpackages (a subpackage left out of pyproject's list is lost)
+    for module in sorted((ROOT / "host").rglob("*.py")):
+        needed = "tvude/host/" + module.relative_to(ROOT / "host").as_posix()
         assert needed in names, needed
     assert any(n.endswith("entry_points.txt") for n in names)
     target = tmp_path / "site"

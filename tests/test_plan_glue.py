@@ -11,9 +11,9 @@ import ctypes
 import numpy as np
 import pytest
 from tvude.codegen.errors import ModelError
-from tvude.host.ik import ToolPose
-from tvude.host.ik_lib import _address
-from tvude.host.trajectory import (
+from tvude.host.motion.cartesian_ik import ToolPose
+from tvude.host.motion.ik_library import _address
+from tvude.host.motion.trajectory import (
     CartesianLine,
     Hold,
     Trajectory,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from plant_setups import QUIET, nominal, plant_fmu
-from tvude.host.plant import PlantFMU
+from tvude.host.sim.plant_fmu import PlantFMU
 
 POSE = [0.0, -0.9, 0.6, 0.0, -0.8, 0.0]
 

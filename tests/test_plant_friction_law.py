@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from plant_setups import QUIET, nominal, plant_fmu
-from tvude.host.plant import PlantFMU
+from tvude.host.sim.plant_fmu import PlantFMU
 
 POSE = [0.3, 0.7, -0.9, 0.4, 0.6, -0.2]
 FRICTION = {"coulomb": [1.1, 1.4, 0.7, 0.5, 0.8, 0.3],

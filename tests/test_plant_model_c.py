@@ -14,7 +14,7 @@ from scipy import stats
 from scipy.optimize import brentq
 from scipy.special import erfc
 from tvude.fmu.package import TEMPLATES, build_fmu
-from tvude.host.plant import PlantFMU
+from tvude.host.sim.plant_fmu import PlantFMU
 
 # friction off, no encoder grid, no velocity noise: q_meas = q + noise_q · n exactly (q is
 # ~1 rad, the noise 1 rad: the sum rounds at 1e-16)

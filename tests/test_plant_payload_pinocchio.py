@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from oracles import pin_twin
 from plant_setups import QUIET, plant_fmu
-from tvude.host.plant import PlantFMU
+from tvude.host.sim.plant_fmu import PlantFMU
 
 PERTURBATION = {"mass_scale": [1.1, 0.9, 1.2, 0.85, 1.15, 0.8],
                 "inertia_scale": [0.9, 1.2, 0.8, 1.3, 1.1, 0.7],

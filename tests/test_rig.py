@@ -25,9 +25,16 @@ from tvude.codegen.mavlink import render_firmware_codec
 from tvude.codegen.model import load_robot
 from tvude.firmware.build import APP
 from tvude.host.cli import main
-from tvude.host.experiments import Settings, prepare, run_one
-from tvude.host.plant import PlantFMU
-from tvude.host.rig import CLIENT_HELLO, HELLO, Rig, free_port, run_sil, unpack_datagram
+from tvude.host.rig.firmware_rig import (
+    CLIENT_HELLO,
+    HELLO,
+    Rig,
+    free_port,
+    run_sil,
+    unpack_datagram,
+)
+from tvude.host.sim.bench import Settings, prepare, run_one
+from tvude.host.sim.plant_fmu import PlantFMU
 
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))
 STAND_IN = Path(__file__).with_name("rig_fake_firmware.py")
@@ -182,7 +189,7 @@ LOGGER_CEILING = 120.0   # s: a ceiling for the logger's events (they come in a 
 def _wait_logger_drained(proc, port: int) -> None:
     """Return once the logger has read (and so logged) every frame the rig sent: the rig
     closed, its port is bound here and the plugin's next HELLO is awaited, which it sends only
-    after HELLO_AGAIN s of an empty socket (host/can_plugin.py), i.e. past the last frame."""
+    after HELLO_AGAIN s of an empty socket (host/rig/can_plugin.py), i.e. past the last frame."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", port))
         end = time.monotonic() + LOGGER_CEILING

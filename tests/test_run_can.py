@@ -1,7 +1,7 @@
-"""The host on the drives' CAN bus (host/can_watch.py): each drive's fault byte from its FB
+"""The host on the drives' CAN bus (host/wire/can_watch.py): each drive's fault byte from its FB
 and STATUS frames, decoded with cantools from the arm's DBC, into the supervisor's drive watch.
 Over python-can's `virtual` interface, the frames made by the rig's drive emulator
-(host/drives.py); and on the rig's own bus (python-can interface `tvude`), a drive fault
+(host/rig/drives.py); and on the rig's own bus (python-can interface `tvude`), a drive fault
 injected in the rig during `tvude run --can tvude:HOST:PORT`: the drive watch stops the run."""
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def _emulator(robot):
 
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
-    from tvude.host.drives import DriveEmulator
+    from tvude.host.rig.drives import DriveEmulator
 
     defn = bus_definition(robot, RATE)
     with tempfile.TemporaryDirectory() as tmp:
@@ -38,7 +38,7 @@ def _emulator(robot):
 def _watched(robot, budget):
     """The emulator's drives on one end of a fresh virtual bus, a DriveWatch on the other:
     (bus definition, emulator, the drives' bus, the watch); both closed after."""
-    from tvude.host.can_watch import DriveWatch
+    from tvude.host.wire.can_watch import DriveWatch
 
     defn, drives = _emulator(robot)
     channel = f"tvude-test-{uuid.uuid4().hex}"
@@ -59,8 +59,8 @@ def _send_cycle(bus, drives, k, n):
 
 
 def test_fault_bytes_from_the_virtual_bus_trip_the_drive_watch(default_arm):
-    from tvude.host import supervisor as sv
-    from tvude.host.drives import INTERNAL
+    from tvude.host.rig.drives import INTERNAL
+    from tvude.host.run import supervisor as sv
 
     n = default_arm.n
     with _watched(default_arm, budget=10.0) as (defn, drives, drives_side, watch):
@@ -107,7 +107,7 @@ def test_a_poll_stops_at_its_budget_and_the_next_goes_on(default_arm):
 
 def test_a_bad_can_spec_is_one_line():
     from tvude.codegen.errors import ModelError
-    from tvude.host.can_watch import open_bus
+    from tvude.host.wire.can_watch import open_bus
 
     with pytest.raises(ModelError, match="expected INTERFACE:CHANNEL"):
         open_bus("can0")
@@ -121,8 +121,8 @@ def test_a_drive_fault_in_the_rig_trips_the_drive_watch_over_can(tmp_path, defau
     before the firmware's telemetry reports it, and the drive watch holds the run."""
     from fw_fixtures import firmware, skip_unless
     from run_rig import FreeRig
-    from tvude.host.drives import INTERNAL
-    from tvude.host.run_script import RunOptions, execute
+    from tvude.host.rig.drives import INTERNAL
+    from tvude.host.run.control_script import RunOptions, execute
 
     skip_unless("unix")
     fw_cmd = [str(firmware("unix") / "micropython"), "-m", "main"]

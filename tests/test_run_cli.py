@@ -55,9 +55,9 @@ def test_link_timeout_is_the_stated_one(default_arm, tmp_path, key):
     error comes after the stated timeout and not much later."""
     from pymavlink import mavutil
     from tvude.codegen.errors import ModelError
-    from tvude.host.mav import dialect
-    from tvude.host.run_script import RunOptions, execute
-    from tvude.host.tasks import parse_task
+    from tvude.host.run.control_script import RunOptions, execute
+    from tvude.host.run.tasks import parse_task
+    from tvude.host.wire.mavlink_dialect import dialect
 
     dialect()
     mavutil.mavlink_connection("udpout:127.0.0.1:9").close()   # mavutil's own dialect import

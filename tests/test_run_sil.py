@@ -46,8 +46,8 @@ def _tvude(*args):
 
 
 def test_line_end_to_end_through_the_cli(fw_cmd, keyed, tmp_path, default_arm):
-    from tvude.host.mav import dialect
-    from tvude.host.runlog import read_tlog
+    from tvude.host.run.runlog import read_tlog
+    from tvude.host.wire.mavlink_dialect import dialect
 
     key, key_file = keyed
     out, js = tmp_path / "out", tmp_path / "m.json"
@@ -89,7 +89,7 @@ def test_joint_limit_approached_is_stopped_before_it(fw_cmd, keyed, tmp_path, de
     """A joint move (1.5 s) to 14 mrad short of the shoulder's limit, inside the supervisor's
     margin (0.05 rad): the position watch stops it before the margin; the firmware's own guard
     never has to act."""
-    from tvude.host.run_script import RunOptions, execute
+    from tvude.host.run.control_script import RunOptions, execute
 
     key, key_file = keyed
     j, q_max = 1, float(default_arm.q_max[1])
@@ -129,7 +129,7 @@ def test_host_killed_mid_move_firmware_holds(fw_cmd, keyed, tmp_path):
     """SIGKILL to `tvude run` mid-line; a listener takes over its UDP port at once and reads
     what the firmware keeps sending: HOLD (SETPOINT_TIMEOUT) within the setpoint watchdog
     after the buffered setpoints ran out."""
-    from tvude.host.mav import dialect
+    from tvude.host.wire.mavlink_dialect import dialect
 
     key, key_file = keyed
     with FreeRig(fw_cmd, key, tmp_path) as rig:
@@ -181,7 +181,7 @@ def test_host_killed_mid_move_firmware_holds(fw_cmd, keyed, tmp_path):
 def test_collision_in_the_rig(fw_cmd, keyed, tmp_path, default_arm):
     """40 N down at the tip for 50 ms halfway along the line, through the FMU's input: the
     collision watch trips (compliant) within COLLISION_BOUND of the wrench's first cycle."""
-    from tvude.host.run_script import RunOptions, execute
+    from tvude.host.run.control_script import RunOptions, execute
 
     key, key_file = keyed
     with FreeRig(fw_cmd, key, tmp_path) as rig:
@@ -222,10 +222,11 @@ def test_the_acceptance_command_sil_line(tmp_path, default_arm):
     (FK of the last reported joints), the tlog read back by mavutil."""
     import json
 
-    from tvude.host.experiments import Settings, run_experiment
-    from tvude.host.mav import dialect
-    from tvude.host.metrics import metrics
-    from tvude.host.runlog import read_tlog
+    from tvude.host.report.metrics import metrics
+    from tvude.host.run.runlog import read_tlog
+    from tvude.host.sim.bench import Settings
+    from tvude.host.study.experiments import run_experiment
+    from tvude.host.wire.mavlink_dialect import dialect
 
     skip_unless("unix")
     out, js = tmp_path / "out", tmp_path / "m.json"
@@ -272,9 +273,9 @@ def test_a_second_client_watches_a_run(tmp_path, keyed):
     whole line through."""
     import json
 
-    from tvude.host.mav import dialect
-    from tvude.host.rig import free_port
-    from tvude.host.runlog import read_tlog
+    from tvude.host.rig.firmware_rig import free_port
+    from tvude.host.run.runlog import read_tlog
+    from tvude.host.wire.mavlink_dialect import dialect
 
     skip_unless("unix")
     _key, key_file = keyed
@@ -325,9 +326,9 @@ def test_ctrl_c_mid_move_holds_then_disarms(fw_cmd, keyed, tmp_path):
     import re
     import threading
 
-    from tvude.host.mav import dialect
-    from tvude.host.runlog import read_tlog
-    from tvude.host.sil import LATE_CYCLES
+    from tvude.host.rig.sil_service import LATE_CYCLES
+    from tvude.host.run.runlog import read_tlog
+    from tvude.host.wire.mavlink_dialect import dialect
 
     key, key_file = keyed
     out = tmp_path / "out"

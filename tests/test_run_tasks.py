@@ -1,4 +1,4 @@
-"""host/tasks.py: the run's tasks, checked before the arm is armed (docs/run.md)."""
+"""host/run/tasks.py: the run's tasks, checked before the arm is armed (docs/run.md)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 from tvude.codegen.errors import ModelError
-from tvude.host.ik import CartesianIK
-from tvude.host.tasks import REACH_TOL, parse_task, plan_task
+from tvude.host.motion.cartesian_ik import CartesianIK
+from tvude.host.run.tasks import REACH_TOL, parse_task, plan_task
 
 Q0 = [0.0, 0.5, 1.1, 0.0, 0.9, 0.0]   # the default arm's [experiment] q0
 

@@ -1,4 +1,4 @@
-"""host/runlog.py: the tlog (read back by pymavlink's own reader, with the arm's dialect), the
+"""host/run/runlog.py: the tlog (read back by pymavlink's own reader, with the arm's dialect), the
 tidy Parquet table, the metrics in the experiments' schema."""
 
 from __future__ import annotations
@@ -14,15 +14,9 @@ import pytest
 pymavlink = pytest.importorskip("pymavlink", reason="pymavlink not installed")
 pq = pytest.importorskip("pyarrow.parquet", reason="pyarrow not installed")
 
-from tvude.host.link import ArmState  # noqa: E402
-from tvude.host.metrics import markdown_table  # noqa: E402
-from tvude.host.runlog import (  # noqa: E402
-    Samples,
-    Tlog,
-    read_tlog,
-    run_metrics,
-    write_parquet,
-)
+from tvude.host.report.metrics import markdown_table  # noqa: E402
+from tvude.host.run.runlog import Samples, Tlog, read_tlog, run_metrics, write_parquet  # noqa: E402
+from tvude.host.wire.link import ArmState  # noqa: E402
 
 DIALECT = Path(__file__).resolve().parents[1] / "codegen" / "dialect" / "tvude_arm.xml"
 
@@ -30,7 +24,7 @@ DIALECT = Path(__file__).resolve().parents[1] / "codegen" / "dialect" / "tvude_a
 @pytest.fixture(scope="module")
 def dialect(tmp_path_factory):
     """The arm's dialect, generated here by mavgen from the repository's XML (an independent
-    build of what host/link.py uses)."""
+    build of what host/wire/link.py uses)."""
     from pymavlink.generator import mavgen, mavparse
 
     tmp = tmp_path_factory.mktemp("dialect")

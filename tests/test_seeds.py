@@ -1,12 +1,12 @@
-"""host/seeds.py: the rule a claim over noise seeds is judged by, and the seeded bench."""
+"""host/study/seeds.py: the rule a claim over noise seeds is judged by, and the seeded bench."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from scipy import stats
-from tvude.host.experiments import Bench, Settings
-from tvude.host.seeds import STANDARD_ERRORS, Paired, sign_test_wins, with_seed
+from tvude.host.sim.bench import Bench, Settings
+from tvude.host.study.seeds import STANDARD_ERRORS, Paired, sign_test_wins, with_seed
 
 
 @pytest.mark.parametrize("n", [1, 5, 8, 20, 64, 100])

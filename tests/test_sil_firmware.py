@@ -26,12 +26,13 @@ import functools
 
 import numpy as np
 import pytest
-import tvude.host.experiments as ex
+import tvude.host.sim.bench as ex
 from fw_fixtures import firmware, robot_and_params, skip_unless
 from tvude.codegen.bus import bus_definition
-from tvude.host.experiments import Settings, prepare, run_experiment, run_one
-from tvude.host.metrics import metrics
-from tvude.host.rig import run_sil
+from tvude.host.report.metrics import metrics
+from tvude.host.rig.firmware_rig import run_sil
+from tvude.host.sim.bench import Settings, prepare, run_one
+from tvude.host.study.experiments import run_experiment
 
 R_ALLOC = 0x40
 SCENARIOS = ("free", "transient")

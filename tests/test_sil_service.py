@@ -19,10 +19,10 @@ import time
 import numpy as np
 import pytest
 from fw_fixtures import firmware, skip_unless
-from tvude.host import mav
 from tvude.host.cli import main
-from tvude.host.link import ArmLink, load_key
-from tvude.host.rig import free_port
+from tvude.host.rig.firmware_rig import free_port
+from tvude.host.wire import mavlink_dialect as mav
+from tvude.host.wire.link import ArmLink, load_key
 
 N = 6
 START_TIMEOUT = 240.0   # s: the service builds the core and the plant FMU first

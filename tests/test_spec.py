@@ -16,7 +16,7 @@ from tvude.codegen.errors import ModelError
 from tvude.codegen.ik import PARAMS as IK_PARAMS
 from tvude.codegen.spec import MAVLINK_ID_LEN, Check, Param, ParamTable
 from tvude.fmu.plant import PLANT_PARAMS
-from tvude.host.corelib import CoreLibrary
+from tvude.host.sim.core_library import CoreLibrary
 
 ROOT = Path(__file__).resolve().parents[1]
 NEW = Param("test_gain", "N·m", Check.POS, "a gain only this test knows", 3.5, per_joint=True)
@@ -101,7 +101,7 @@ def test_range_and_kind_are_checked():
 def test_the_ik_default_is_the_planner_default():
     """One value of limit_tau (it had drifted: 0.05 s in the planner, 0.1 s in the C)."""
     from tvude.codegen.ik import PAR, default_par
-    from tvude.host.ik import IKOptions
+    from tvude.host.motion.cartesian_ik import IKOptions
 
     options = IKOptions()
     for p in IK_PARAMS:

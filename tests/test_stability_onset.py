@@ -20,7 +20,7 @@ def rig(default_arm, tmp_path_factory):
     from tvude.codegen.core import generate_core
     from tvude.fmu.package import build_fmu
     from tvude.fmu.plant import plant_values
-    from tvude.host.corelib import CoreLibrary
+    from tvude.host.sim.core_library import CoreLibrary
 
     work = tmp_path_factory.mktemp("onset")
     p = controller_params(default_arm)
@@ -37,8 +37,8 @@ def rig(default_arm, tmp_path_factory):
 
 def _grows(rig, rate: int, delay: int, kappa: np.ndarray) -> bool:
     """Does a small initial velocity grow instead of dying out (over 1 s)?"""
-    from tvude.host.cosim import Setpoints, simulate
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.cosim import Setpoints, simulate
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     lib, fmu, p = rig
     T = 1.0 / rate

@@ -58,8 +58,8 @@ def test_even_the_stiffest_pd_cannot_hold_the_payload_at_250_hz(default_arm, tmp
     the generated core against the plant FMU, with PD at its stiffest within the margins:
     still past the supervisor's e_max (50 mrad) — a limit of PD+FF at that rate, not of the
     gain derivation (docs/faults.md, "At other rates")."""
-    from tvude.host.experiments import Settings, prepare, run_one
-    from tvude.host.supervisor import SupervisorConfig
+    from tvude.host.run.supervisor import SupervisorConfig
+    from tvude.host.sim.bench import Settings, prepare, run_one
 
     s = StabilitySettings(rate=250.0)
     d = stiffest_pd(s, ETA)

@@ -1,4 +1,4 @@
-"""host/supervisor.py: the watches, pure logic; the collision detector over the co-simulation
+"""host/run/supervisor.py: the watches, pure logic; the collision detector over the co-simulation
 (the experiments' normal runs: no alarm; a tip wrench impulse from the FMU's input: an alarm
 within DETECT_BOUND)."""
 
@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from tvude.codegen.errors import ModelError
-from tvude.host.collision_calibration import bench_calibration
-from tvude.host.supervisor import (
+from tvude.host.run.collision_calibration import bench_calibration
+from tvude.host.run.supervisor import (
     COMPLIANT,
     FW_HOLD,
     FW_TRACKING,
@@ -33,7 +33,7 @@ IMPULSE = (40.0, 0.05)  # N down at the tip, s: a light bump (≈ 4 kg pressed f
 
 
 @dataclass
-class Sample:   # the fields of host/link.py's ArmState the supervisor reads
+class Sample:   # the fields of host/wire/link.py's ArmState the supervisor reads
     cycle: int
     time: float
     state: int
@@ -208,7 +208,7 @@ def test_a_collision_does_not_raise_its_own_bar():
 # -- the co-simulation -------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def bench(default_arm, tmp_path_factory):
-    from tvude.host.experiments import Settings, prepare
+    from tvude.host.sim.bench import Settings, prepare
 
     return prepare(default_arm, ["free", "static", "transient"], ["tvude", "ude", "pd"],
                    Settings(), tmp_path_factory.mktemp("bench"))
@@ -218,7 +218,7 @@ def test_no_false_alarm_over_the_experiments(bench, default_arm):
     """The nine normal runs (free, static, transient × TvUDE, UDE, PD+FF): no alarm. The
     payload's release in the transient is the largest normal jump of d̂; the margin to the
     threshold is reported."""
-    from tvude.host.experiments import run_one
+    from tvude.host.sim.bench import run_one
 
     worst = 0.0
     for sc in ("free", "static", "transient"):
@@ -239,9 +239,9 @@ def test_no_false_alarm_over_the_experiments(bench, default_arm):
 @pytest.mark.parametrize("controller", ["tvude", "ude"])
 def test_tip_impulse_is_detected_in_time(bench, default_arm, controller):
     """The FMU's wrench input: 40 N down at the tip for 50 ms, halfway through the line."""
-    from tvude.host.cosim import Event, simulate
-    from tvude.host.experiments import _drop_settle, run_setup
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.bench import drop_settle, run_setup
+    from tvude.host.sim.cosim import Event, simulate
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     s = bench.settings
     sp, settle, events, plant_params = run_setup(bench, "free")
@@ -252,7 +252,7 @@ def test_tip_impulse_is_detected_in_time(bench, default_arm, controller):
         plant.set_input("payload_attached", False)
         run = simulate(bench.lib, plant, controller, sp, bench.params_for(controller).vector,
                        events)
-    run = _drop_settle(run, settle, s.settle)
+    run = drop_settle(run, settle, s.settle)
     alarms = detect_collisions(run.signals["d_hat"], 1e-3, default_arm.tau_max,
                                calibration=bench_calibration(bench, controller,
                                                              CollisionSettings().lowpass))
@@ -264,7 +264,7 @@ def test_tip_impulse_is_detected_in_time(bench, default_arm, controller):
 
 
 def test_ewma_is_the_recursion():
-    from tvude.host.supervisor import ewma
+    from tvude.host.run.supervisor import ewma
 
     rng = np.random.default_rng(3)
     x, y0, a = rng.normal(size=(25, 4)), rng.normal(size=4), 0.047

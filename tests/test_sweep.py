@@ -16,15 +16,7 @@ import pytest
 pytest.importorskip("distributed", reason="dask[distributed] is not installed")
 
 from tvude.codegen.gains import Workspace, check_gains, workspace_poses  # noqa: E402
-from tvude.host.sweep import (  # noqa: E402
-    FACTORS,
-    Study,
-    _bench,
-    design,
-    evaluate,
-    run_sweep,
-    to_table,
-)
+from tvude.host.study.sweep import FACTORS, Study, _bench, design, evaluate, run_sweep, to_table
 
 N, PLANTS = 4, 2
 STUDY = Study("transient")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from tvude.codegen.errors import ModelError
-from tvude.host.trajectory import (
+from tvude.host.motion.trajectory import (
     CartesianLine,
     Hold,
     JointMove,

@@ -16,7 +16,7 @@ from helpers import TURNTABLE_URDF
 from tvude.codegen.core import generate_core
 from tvude.codegen.model import load_robot
 from tvude.codegen.params import controller_params
-from tvude.host.corelib import CoreLibrary
+from tvude.host.sim.core_library import CoreLibrary
 
 T, K_FILTER, TAU_MAX, D = 1e-3, 0.05, 0.3, 0.7
 

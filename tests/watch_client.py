@@ -19,7 +19,7 @@ IDLE, TRACKING = 1, 3      # ARM_STATE
 
 def dialect_connection(address: str):
     from pymavlink import mavutil
-    from tvude.host.mav import dialect
+    from tvude.host.wire.mavlink_dialect import dialect
 
     mod = dialect()
     name = mod.__name__.rsplit(".", 1)[-1]

@@ -3,7 +3,7 @@
 scenario's line, TvUDE), with a breakdown, against the usual glue.
 
   tvude   IK plan (generated C) + the plant FMU instantiated + the closed loop in C
-          (host/templates/tvude_cosim.c: the FMU's fmi2 functions and the generated core's
+          (host/sim/templates/tvude_cosim.c: the FMU's fmi2 functions and the generated core's
           tvude_step called from C, one ctypes call a run)
   python  the same with the loop in Python (engine="python", the C loop's oracle)
   peer    the same closed loop glued the usual way: fmpy's FMU2Slave API (setReal, doStep,
@@ -12,7 +12,7 @@ scenario's line, TvUDE), with a breakdown, against the usual glue.
 Breakdown of ours (medians, µs per control step): the plant's fmi2DoStep alone (the run's
 torques replayed on a fresh instance started as the run's: the same trajectory) and the
 controller's tvude_step alone (each called from C as the loop calls it, on the same FMU
-and core: host/cosim_c.py's time_alone), the IK plan, the FMU's instantiation, and the
+and core: host/sim/cosim_loop.py's time_alone), the IK plan, the FMU's instantiation, and the
 harness (the rest: instantiation, FMI reads and writes, events, logging, the loop). Wall
 time and this thread's CPU time (the machine is shared: CPU time counts less of the others'
 load). `loop_realtime_factor` leaves the IK
@@ -46,10 +46,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from tvude.codegen.controller import build_derive, build_step
     from tvude.codegen.model import load_robot
-    from tvude.host.cosim import simulate
-    from tvude.host.cosim_c import time_alone
-    from tvude.host.experiments import Settings, plan_setpoints, prepare
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.bench import Settings, plan_setpoints, prepare
+    from tvude.host.sim.cosim import simulate
+    from tvude.host.sim.cosim_loop import time_alone
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     robot = load_robot()
     settings = Settings(settle=0.0, duration=SECONDS, move_time=3.0)

@@ -52,7 +52,7 @@ def load(name: str):
 
 
 def path_metrics(pin_, Q, ref_T, line, q_min, q_max, qd, qd_max) -> dict:
-    from tvude.host.trajectory import so3_log
+    from tvude.host.motion.trajectory import so3_log
 
     T = pin_.many(Q)
     geometry = line_metrics(T, line.start, line.end)
@@ -105,8 +105,8 @@ def run_pink(pin_, robot, q0, targets, dt, solver):
 def compare_with_pink(robot, q0, delta, rate, reps, quick) -> dict:
     import pinocchio as pin
     import qpsolvers
-    from tvude.host.ik import CartesianIK
-    from tvude.host.trajectory import CartesianLine, CartesianSamples, Hold, Trajectory
+    from tvude.host.motion.cartesian_ik import CartesianIK
+    from tvude.host.motion.trajectory import CartesianLine, CartesianSamples, Hold, Trajectory
 
     planner = CartesianIK(robot, rate)
     pin_ = PinFK(robot)
@@ -170,8 +170,8 @@ def quiet():
 def qp_instances(robot, q0, delta, rate, count):
     """QPs of eq. (2) along a move where a joint limit binds (so bounds are active)."""
     from tvude.codegen.ik import build_ik_terms
-    from tvude.host.ik import CartesianIK
-    from tvude.host.trajectory import CartesianLine, Trajectory
+    from tvude.host.motion.cartesian_ik import CartesianIK
+    from tvude.host.motion.trajectory import CartesianLine, Trajectory
 
     T0 = np.asarray(robot.fk(q0))
     probe = CartesianIK(robot, rate).run(Trajectory([CartesianLine(T0, T0[:3, 3] + delta)]), q0)
@@ -266,7 +266,7 @@ def time_boxqp_in_c(lib_dir: Path, qps, reps: int) -> dict:
 def bench_solvers(robot, q0, delta, rate, quick) -> dict:
     import casadi as ca
     import qpsolvers
-    from tvude.host.ik_lib import IKLibrary
+    from tvude.host.motion.ik_library import IKLibrary
 
     qps = qp_instances(robot, q0, delta, rate, 40 if quick else 200)
     n = robot.n
@@ -337,8 +337,8 @@ def bench_solvers(robot, q0, delta, rate, quick) -> dict:
 
 # -- the QP against the clamping baseline ------------------------------------------------------
 def smoothness(rate) -> dict:
-    from tvude.host.ik import CartesianIK, ClampingIK
-    from tvude.host.trajectory import CartesianLine, Hold, Trajectory
+    from tvude.host.motion.cartesian_ik import CartesianIK, ClampingIK
+    from tvude.host.motion.trajectory import CartesianLine, Hold, Trajectory
 
     arm, _, _ = load("default")
     panda, qp0, _ = load("panda")

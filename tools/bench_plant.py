@@ -7,7 +7,7 @@ integrator at the FMU's internal step. Both run 5 s. Reported:
 
   model        the integration alone: one fmi2DoStep of 5 s for the FMU (5 000 internal RK4
                steps in C); `mujoco.rollout` (C) for MuJoCo
-  loop         a Python loop of 1 ms steps: our raw ctypes path (host/plant.py) with the
+  loop         a Python loop of 1 ms steps: our raw ctypes path (host/sim/plant_fmu.py) with the
                torque set and q, qd read each step; mj_step with ctrl and qpos/qvel read
   fmpy API     the same loop through fmpy's FMU2Slave.setReal/doStep/getReal, to state what
                the fmpy layer costs on its own
@@ -66,7 +66,7 @@ def mjcf(robot, values, friction: bool) -> str:
 def bench_fmu(fmu: Path, params: dict, tau: np.ndarray, reps: int) -> dict:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     steps = int(round(SECONDS / STEP))
     model, loop, api = [], [], []

@@ -31,7 +31,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    from tvude.host.sweep import Study, _bench, _sorted, design, evaluate_chunk, run_sweep, to_table
+    from tvude.host.study.sweep import (
+        Study,
+        _bench,
+        _sorted,
+        design,
+        evaluate_chunk,
+        run_sweep,
+        to_table,
+    )
 
     study = Study(args.scenario)
     samples = design(study, args.samples, args.seed)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """TvUDE's free-motion torque chatter against UDE's at κ_max (the fair gain), summed over the
 paper's joints 2, 3, 5, over noise seeds, at every rate and delay of tests/test_experiments.py:
-the numbers behind that test's chatter claim (host/seeds.py's rule) and docs/study.md;
+the numbers behind that test's chatter claim (host/study/seeds.py's rule) and docs/study.md;
 exits 1 where the claim does not hold by that rule.
 
     python tools/chatter_seeds.py [--seeds 1-10] [--rates 250,500] [--delays 0,1] [--json FILE]
@@ -17,8 +17,8 @@ import time
 from pathlib import Path
 
 from tvude.codegen.model import load_robot
-from tvude.host.experiments import Settings, prepare
-from tvude.host.seeds import chatter_over_seeds
+from tvude.host.sim.bench import Settings, prepare
+from tvude.host.study.seeds import chatter_over_seeds
 
 PAPER = (1, 2, 4)  # the paper's joints 2, 3, 5 (0-based)
 

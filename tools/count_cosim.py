@@ -56,9 +56,9 @@ REST = {"plan": ("numpy + Python", ("the IK's C (libik.so)",)),
 def child(reps: int, marks_lib: str) -> None:
     """The runs, under callgrind: a dump after each part (the dump resets the counters)."""
     from tvude.codegen.model import load_robot
-    from tvude.host.cosim import simulate
-    from tvude.host.experiments import Settings, plan_setpoints, prepare
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.bench import Settings, plan_setpoints, prepare
+    from tvude.host.sim.cosim import simulate
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     cg = ctypes.CDLL(marks_lib)
     cg.cg_dump.argtypes = [ctypes.c_char_p]

@@ -39,9 +39,9 @@ def record_run(out: Path) -> tuple[Path, str, list[int]]:
     binary, its GUID, the value references q0..., tau..., payload_attached)."""
     from tvude.codegen.model import load_robot
     from tvude.fmu.package import MODEL_IDENTIFIER, platform_folder
-    from tvude.host.cosim import simulate
-    from tvude.host.experiments import Settings, plan_setpoints, prepare
-    from tvude.host.plant import PlantFMU
+    from tvude.host.sim.bench import Settings, plan_setpoints, prepare
+    from tvude.host.sim.cosim import simulate
+    from tvude.host.sim.plant_fmu import PlantFMU
 
     robot = load_robot()
     bench = prepare(robot, ["free"], ["tvude"], Settings(settle=0.0, duration=5.0,

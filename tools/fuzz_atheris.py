@@ -28,9 +28,9 @@ with atheris.instrument_imports(include=["tvude"]):
     from tvude.codegen.model import load_robot
     from tvude.codegen.params import controller_params
     from tvude.fmu.plant import plant_values
-    from tvude.host.drives import DriveEmulator
-    from tvude.host.experiments import Settings, experiment_defaults
-    from tvude.host.tasks import parse_task
+    from tvude.host.rig.drives import DriveEmulator
+    from tvude.host.run.tasks import parse_task
+    from tvude.host.sim.bench import Settings, experiment_defaults
 
 ROBOTS = Path(__file__).resolve().parents[1] / "codegen" / "robots"
 WORK = Path(tempfile.mkdtemp(prefix="tvude-atheris-"))

@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 from tvude.codegen.model import load_robot
-from tvude.host import link as lk
-from tvude.host import run_script as rs
+from tvude.host.run import control_script as rs
+from tvude.host.wire import link as lk
 
 acc = {"pump": 0.0, "send": 0.0, "send_n": 0, "msgs": 0, "wall": 0.0, "cpu": 0.0}
 _pump, _send, _dispatch, _run = (lk.ArmLink._pump, lk.ArmLink.send_setpoint,

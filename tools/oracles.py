@@ -64,7 +64,7 @@ def line_metrics(T: np.ndarray, start: np.ndarray, end: np.ndarray) -> dict:
     """Poses T (K x 4 x 4) of a tool meant to move on the straight line from pose `start` to
     pose `end` with its orientation held: the largest distance from the segment (m), the
     final position and orientation errors (m, rad), the largest turn from the start (rad)."""
-    from tvude.host.trajectory import so3_log
+    from tvude.host.motion.trajectory import so3_log
 
     a, b = start[:3, 3], end[:3, 3]
     L = np.linalg.norm(b - a)

@@ -48,8 +48,8 @@ def robots() -> dict:
 
 def moves(robot):
     """(name, q0, trajectory, planner options) of the moves planned on `robot`."""
-    from tvude.host.experiments import generic_q0
-    from tvude.host.trajectory import CartesianLine, Hold, JointMove, Trajectory
+    from tvude.host.motion.trajectory import CartesianLine, Hold, JointMove, Trajectory
+    from tvude.host.sim.bench import generic_q0
 
     q0 = np.asarray(generic_q0(robot))
     T0 = np.asarray(robot.fk(q0), dtype=float)
@@ -91,8 +91,8 @@ def moves(robot):
 
 
 def plans(robot, name: str) -> dict[str, str]:
-    from tvude.host.experiments import Settings, experiment_defaults, plan_setpoints
-    from tvude.host.ik import CartesianIK, ClampingIK
+    from tvude.host.motion.cartesian_ik import CartesianIK, ClampingIK
+    from tvude.host.sim.bench import Settings, experiment_defaults, plan_setpoints
 
     got: dict[str, str] = {}
     for move, q0, traj, limits in moves(robot):

@@ -32,11 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     import numpy as np
-    import tvude.host.experiments as ex
+    import tvude.host.sim.bench as ex
     from tvude.codegen.errors import ModelError
     from tvude.codegen.model import load_robot
-    from tvude.host.metrics import metrics
-    from tvude.host.rig import firmware_command, run_sil
+    from tvude.host.report.metrics import metrics
+    from tvude.host.rig.firmware_rig import firmware_command, run_sil
 
     planned = ex.plan_setpoints
 

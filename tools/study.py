@@ -28,10 +28,11 @@ from tvude.codegen.gains import StabilitySettings, Workspace, check_gains, works
 from tvude.codegen.model import load_robot
 from tvude.codegen.params import controller_params
 from tvude.codegen.stability import Loop, critical_gamma
-from tvude.host.experiments import Settings, prepare, run_experiment, run_one
-from tvude.host.metrics import metrics
-from tvude.host.seeds import CHATTER_SEEDS as SEEDS
-from tvude.host.seeds import STANDARD_ERRORS, chatter_over_seeds
+from tvude.host.report.metrics import metrics
+from tvude.host.sim.bench import Settings, prepare, run_one
+from tvude.host.study.experiments import run_experiment
+from tvude.host.study.seeds import CHATTER_SEEDS as SEEDS
+from tvude.host.study.seeds import STANDARD_ERRORS, chatter_over_seeds
 
 PAPER_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_pitch")
 RATES = (250, 500, 1000, 2000)
@@ -177,7 +178,7 @@ def comparison_section(robot, work: Path, fair: dict) -> list[str]:
 
 
 def seeds_section(robot, work: Path) -> list[str]:
-    """TvUDE's free-motion chatter against UDE at κ_max over noise seeds (host/seeds.py)."""
+    """TvUDE's free-motion chatter against UDE at κ_max over noise seeds (host/study/seeds.py)."""
     paper_idx = [robot.joint_names.index(j) for j in PAPER_JOINTS]
 
     lines = ["", "### Chatter over the sensor noise's seeds", "",
@@ -187,7 +188,7 @@ def seeds_section(robot, work: Path) -> list[str]:
              f"changes): the paired difference (TvUDE − UDE)/UDE per seed, its mean ± one "
              f"standard error, its range, and in how many seeds TvUDE's is lower. "
              f"`test_adaptation_lies_between_the_constant_gains` asserts the mean below zero "
-             f"by {STANDARD_ERRORS:g} standard errors (host/seeds.py).", "",
+             f"by {STANDARD_ERRORS:g} standard errors (host/study/seeds.py).", "",
              "| rate | delay | UDE κ_max (N·m, mean) | TvUDE (N·m, mean) | (TvUDE − UDE)/UDE "
              "| range | TvUDE lower | holds |", "|---|---|---|---|---|---|---|---|"]
     for rate in RATES:

@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--profile", type=int, default=0)
     args = ap.parse_args()
     from tvude.codegen.model import load_robot
-    from tvude.host.experiments import Settings, plan_setpoints, prepare
+    from tvude.host.sim.bench import Settings, plan_setpoints, prepare
 
     robot = load_robot()
     with tempfile.TemporaryDirectory() as tmp:

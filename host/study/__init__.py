@@ -1,0 +1,2 @@
+"""Study: the paper's experiments and what they show. Experiments, figures, the seeds' paired
+comparisons, the Monte-Carlo sweep and the fault matrix. Above run."""

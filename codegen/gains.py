@@ -264,8 +264,8 @@ class StabilityReport:
         return None
 
 
-def _loop(s: StabilitySettings, p: ControllerParams, law: str,
-          kp_per_kd: float | None = None) -> Loop:
+def sampled_loop(s: StabilitySettings, p: ControllerParams, law: str,
+                 kp_per_kd: float | None = None) -> Loop:
     """The mode's loop for `p`; PD's K_p/K_d is the largest of `p`'s unless given."""
     if law == "pd" and kp_per_kd is None:
         kp_per_kd = float(np.max(p["kp"] / np.maximum(p["kd"], 1e-300)))
@@ -302,7 +302,7 @@ def check_gains(robot: Robot, p: ControllerParams, s: StabilitySettings,
     joint and gain: for the report, not for the check)."""
     ws = ws or Workspace(robot, workspace_poses(robot), s.payloads)
     checks = []
-    gamma_c = {law: critical_gamma(_loop(s, p, law)) for law in ("pd", "ude")}
+    gamma_c = {law: critical_gamma(sampled_loop(s, p, law)) for law in ("pd", "ude")}
     for gain, law in (("kd", "pd"), ("kappa_max", "ude"), ("kappa", "ude")):
         form = "diagonal" if gain == "kd" else s.gain_form
         G = np.array(p[gain], dtype=float)
@@ -317,7 +317,7 @@ def check_gains(robot: Robot, p: ControllerParams, s: StabilitySettings,
                                 tuple(float(v) for v in ws.poses[pose]), payload,
                                 tuple(float(v) for v in G), safe))
     k_gamma = next(c.gamma for c in checks if c.gain == "kappa_max")
-    loop = _loop(s, p, "ude")
+    loop = sampled_loop(s, p, "ude")
     return StabilityReport(s, tuple(checks), s.T / loop.k,
                            critical_filter_gain(loop, k_gamma), tuple(robot.joint_names))
 
@@ -360,10 +360,10 @@ def derive_gains(robot: Robot, s: StabilitySettings, base: ControllerParams | No
     W_pd = ws.effective_inertia()
     unit = ws.gamma(s.T, W, s.gain_form)[0]
     unit_pd = ws.gamma(s.T, W_pd, "diagonal")[0]
-    c = s.margin * critical_gamma(_loop(s, p, "ude")) / unit
+    c = s.margin * critical_gamma(sampled_loop(s, p, "ude")) / unit
     eta = np.asarray(p["eta"])
     # PD's K_p = η K_d, joint by joint: the loop's shape is the largest ratio, η
-    c_pd = s.margin * critical_gamma(_loop(s, p, "pd", float(np.max(eta)))) / unit_pd
+    c_pd = s.margin * critical_gamma(sampled_loop(s, p, "pd", float(np.max(eta)))) / unit_pd
     kappa_max = c * W
     kappa = KAPPA_MIN_FRACTION * kappa_max
     s_ref = eta * E_REF

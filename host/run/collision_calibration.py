@@ -70,10 +70,10 @@ def quantisation_floor(robot, params, stab, quantum, lowpass: float, ws=None) ->
     """Per joint (N·m): the largest residual that encoders of `quantum` rad (scalar or per
     joint) can make, for the UDE loop of `params` (k, η, κ_min…κ_max) at the settings `stab`
     (codegen/gains.StabilitySettings: rate, delay, velocity filter, gain form)."""
-    from tvude.codegen.gains import Workspace, _loop, workspace_poses
+    from tvude.codegen.gains import Workspace, sampled_loop, workspace_poses
 
     ws = ws or Workspace(robot, workspace_poses(robot), (0.0,))
-    loop = _loop(stab, params, "ude")
+    loop = sampled_loop(stab, params, "ude")
     if stab.gain_form == "inertia":
         per_gain = np.ones(robot.n)
     else:

@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 from fw_fixtures import firmware, skip_unless
 from tvude.host.sim.bench import Settings, prepare
-from tvude.host.study import faults
+from tvude.host.study.fault_catalogue import SCENARIO, catalogue
+from tvude.host.study.fault_matrix import fault_cycle, run_cell
 
 CONTROLLER = "tvude"
 
@@ -39,14 +40,14 @@ def fw_cmd():
 
 @pytest.fixture(scope="module")
 def bench(default_arm, tmp_path_factory):
-    return prepare(default_arm, [faults.SCENARIO], [CONTROLLER], Settings(),
+    return prepare(default_arm, [SCENARIO], [CONTROLLER], Settings(),
                    tmp_path_factory.mktemp("faults"))
 
 
 @pytest.fixture(scope="module")
 def reference(bench, fw_cmd):
     """The fault-free run: its peak error and signals (some faults are sized from them)."""
-    cell, run = faults.run_cell(bench, None, CONTROLLER, fw_cmd, None)
+    cell, run = run_cell(bench, None, CONTROLLER, fw_cmd, None)
     assert cell.ok, cell
     return cell.peak_e, run.signals
 
@@ -60,8 +61,8 @@ def cell(bench, fw_cmd, reference, name):
     from tvude.codegen.bus import bus_definition
 
     defn = bus_definition(bench.robot, bench.settings.rate)
-    fault = {f.name: f for f in faults.catalogue(bench.robot, defn)}[name]
-    return faults.run_cell(bench, fault, CONTROLLER, fw_cmd, reference[0], base=reference[1])
+    fault = {f.name: f for f in catalogue(bench.robot, defn)}[name]
+    return run_cell(bench, fault, CONTROLLER, fw_cmd, reference[0], base=reference[1])
 
 
 def test_forged_commands_are_refused_and_counted(bench, fw_cmd, reference, baseline):
@@ -78,7 +79,7 @@ def test_host_link_loss_holds_within_the_watchdog_bound(bench, fw_cmd, reference
     assert c.ok, c
     assert "SETPOINT_TIMEOUT" in c.detail
     state = run.meta["fw_state"]
-    k0 = faults.fault_cycle(bench)
+    k0 = fault_cycle(bench)
     held = int(np.argmax(state[k0:] == 4))
     from tvude.codegen.bus import bus_definition
 
@@ -97,7 +98,7 @@ def test_a_bus_off_brakes_the_arm_instead_of_dropping_it(bench, fw_cmd, referenc
     c, run = cell(bench, fw_cmd, reference, "bus_off")
     assert c.ok, c
     assert not c.limit_crossed
-    k0 = faults.fault_cycle(bench)
+    k0 = fault_cycle(bench)
     sag = np.abs(run.signals["q"][k0:] - run.signals["q"][k0]).max()
     assert sag < 0.02, f"the arm moved {sag:.3f} rad after the bus went off"
 
@@ -277,7 +278,7 @@ def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, refer
     assert c.ok, c
     assert "ENCODER_STUCK" in c.detail
     ks = run.meta["stuck_k"]
-    assert ks is not None and ks >= faults.fault_cycle(bench)
+    assert ks is not None and ks >= fault_cycle(bench)
     state = run.meta["fw_state"]
     assert (state[:ks] != 5).all() and int(np.argmax(state[ks:] == 5)) <= 5
     q = run.signals["q"]

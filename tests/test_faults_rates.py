@@ -37,7 +37,8 @@ from fw_fixtures import skip_unless
 from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot
 from tvude.host.sim.bench import Settings, prepare
-from tvude.host.study import faults
+from tvude.host.study.fault_catalogue import SCENARIO, catalogue
+from tvude.host.study.fault_matrix import fault_cycle, run_cell
 
 CONTROLLER = "tvude"
 
@@ -70,17 +71,17 @@ def _setup(rate: float, after: float):
     skip_unless("unix")
     robot = _robot(rate)
     fw = _firmware(rate, robot.config.path if rate > 1000 else None)
-    bench = prepare(robot, [faults.SCENARIO], [CONTROLLER], Settings(rate=rate, settle=0.3),
+    bench = prepare(robot, [SCENARIO], [CONTROLLER], Settings(rate=rate, settle=0.3),
                     Path(tempfile.mkdtemp(prefix=f"tvude-faults-{rate:g}-")))
-    ref, run = faults.run_cell(bench, None, CONTROLLER, fw, None, after=after)
+    ref, run = run_cell(bench, None, CONTROLLER, fw, None, after=after)
     assert ref.ok, ref
     defn = bus_definition(robot, rate)
-    return bench, fw, {f.name: f for f in faults.catalogue(robot, defn)}, ref, run, defn
+    return bench, fw, {f.name: f for f in catalogue(robot, defn)}, ref, run, defn
 
 
 def _cell(rate: float, after: float, name: str):
     bench, fw, known, ref, base, defn = _setup(rate, after)
-    cell, run = faults.run_cell(bench, known[name], CONTROLLER, fw, ref.peak_e,
+    cell, run = run_cell(bench, known[name], CONTROLLER, fw, ref.peak_e,
                                 base=base.signals, after=after)
     assert cell.ok, cell
     assert not cell.limit_crossed and not cell.nan and cell.samples_lost == 0
@@ -92,7 +93,7 @@ def test_a_burst_past_the_feedback_bound_holds_without_the_drives_timing_out_at_
     assert (defn.watchdog.feedback, defn.timeout_cycles) == (2, 4)
     assert cell.reaction == "hold" and "FEEDBACK_TIMEOUT" in cell.detail
     assert "DRIVE_FAULT" not in cell.detail
-    k0 = faults.fault_cycle(bench)
+    k0 = fault_cycle(bench)
     state = run.meta["fw_state"]
     assert 4 in state[k0:k0 + defn.watchdog.feedback + 2]   # HOLD within the bound
     assert 5 not in state                                   # and never FAULT
@@ -113,14 +114,14 @@ def test_a_burst_shorter_than_the_feedback_bound_keeps_tracking_at_2000_hz():
     cell, run, bench, defn = _cell(2000.0, 0.15, "can_loss_short")
     assert defn.watchdog.feedback == 6
     assert cell.reaction == "track" and f"{6 - 1} cycles" in \
-        {f.name: f for f in faults.catalogue(bench.robot, defn)}["can_loss_short"].doc
+        {f.name: f for f in catalogue(bench.robot, defn)}["can_loss_short"].doc
     assert "frames dropped" in cell.detail
 
 
 def test_torque_saturation_bites_and_holds_at_2000_hz():
     cell, run, bench, defn = _cell(2000.0, 0.15, "torque_saturation")
     assert cell.reaction == "hold"
-    k0 = faults.fault_cycle(bench)
+    k0 = fault_cycle(bench)
     tau, applied = run.signals["tau"][k0:], run.signals["tau_drive"][k0:]
     clipped = np.abs(applied) < np.abs(tau) - 1e-3    # the drives gave less than commanded
     assert clipped.any(), "the clip never acted"

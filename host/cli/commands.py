@@ -241,7 +241,8 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
     from tvude.host.rig.firmware_rig import firmware_command
     from tvude.host.sim.bench import Settings
-    from tvude.host.study import faults
+    from tvude.host.study.fault_matrix import run_matrix
+    from tvude.host.study.fault_report import markdown, write_outputs
 
     from .progress import Progress
 
@@ -272,11 +273,11 @@ def cmd_faults(args: argparse.Namespace) -> int:
         cmd = [str(exe), "-m", "main"]
     names = [x.strip() for x in args.fault.split(",")] if args.fault else None
     settings = Settings(rate=args.rate, delay_steps=args.delay_steps, margin=args.margin)
-    cells, meta = faults.run_matrix(robot, controllers, settings, out / "build", cmd, names,
+    cells, meta = run_matrix(robot, controllers, settings, out / "build", cmd, names,
                                     progress=Progress(),
                                     announce=lambda line: print(line, file=sys.stderr))
-    written = faults.write_outputs(cells, meta, out, args.json)
-    print(faults.markdown(cells, meta))
+    written = write_outputs(cells, meta, out, args.json)
+    print(markdown(cells, meta))
     print("wrote " + ", ".join(str(p) for p in written))
     return 0 if all(c.ok for c in cells) else 1
 

@@ -179,7 +179,7 @@ class Rig:
         self.telemetry_bad = 0
         self.cycle = 0
         self.on_cycle: Callable[[Rig, int], None] | None = None  # a test's hook, before SYNC
-        self.inject = None  # a fault injector (host/study/faults.py Injector): the seams below
+        self.inject = None  # a fault injector (host/study/fault_injection.py): the seams below
 
     # -- the firmware process ----------------------------------------------------------------
     def start(self, timeout: float = 10.0) -> None:

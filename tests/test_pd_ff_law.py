@@ -1,11 +1,10 @@
 """The PD + model-feedforward baseline against its formula, computed here independently.
 
-τ = sat(−K_p e − K_d ė + RNEA(q_des, q̇_des, q̈_des) + f_c ⊙ tanh(q̇_des / ε)) (DESIGN §3), with
-the feedforward from Pinocchio's rnea and the rest in numpy: nothing shared with the law's
-code. Checked on the discrete step the C core is generated from (`build_step('pd')`; the C
-equals that step by test_core), so a law that drops or mistunes a term fails here, not only
-as a worse baseline in the experiments.
-"""
+τ = sat(−K_p e − K_d ė + RNEA(q_des, q̇_des, q̈_des) + f_c ⊙ tanh(q̇_des / ε))
+(docs/background.md §2), with the feedforward from Pinocchio's rnea and the rest in numpy:
+nothing shared with the law's code. Checked on the discrete step the C core is generated from
+(`build_step('pd')`; the C equals that step by test_core), so a law that drops or mistunes a
+term fails here, not only as a worse baseline in the experiments."""
 
 from __future__ import annotations
 

@@ -72,7 +72,7 @@ def test_pd_loop_matches_its_transfer_function(rate, delay, position_share):
 
 
 def test_critical_gamma_falls_with_delay_and_filter():
-    """One step of delay costs about two thirds of the limit (DESIGN: ≈ 1.8 → ≈ 0.6)."""
+    """One step of delay costs about two thirds of the limit (docs/stability.md: ≈ 1.8 → ≈ 0.6)."""
     no_delay = critical_gamma(Loop(T=1e-3, velocity_filter=0.002))
     one = critical_gamma(Loop(T=1e-3, delay=1, velocity_filter=0.002))
     unfiltered = critical_gamma(Loop(T=1e-3, velocity_filter=0.0))

@@ -1,4 +1,5 @@
-"""The UDE's τ filter takes the torque actually applied, after saturation (DESIGN §3).
+"""The UDE's τ filter takes the torque actually applied, after saturation
+(docs/background.md §2).
 
 On a turntable (one joint about the vertical: no gravity, no Coriolis, P = M q̇, H = 0) under a
 constant disturbance d, integrated exactly between samples with the *applied* torque held,

@@ -1,4 +1,4 @@
-"""The experiments' metrics (DESIGN §5 of the paper's section V) and their Markdown table.
+"""The experiments' metrics (the paper's section V) and their Markdown table.
 
 Per scenario, controller and joint: RMS and peak |e|, steady-state |e| (the last 0.5 s), the
 recovery time into the band after the release (transient), RMS torque, the torque chatter

@@ -1,5 +1,5 @@
 """The software-in-the-loop rig: the firmware as its own process, the drives and the plant
-FMU here, CAN frames over loopback UDP, in lockstep (docs: /work/notes/RIG_CONTRACT.md §2–4).
+FMU here, CAN frames over loopback UDP, in lockstep (docs/bus.md, "The rig").
 
     hub        a UDP socket on 127.0.0.1:PORT; every frame sent to it goes to every registered
                participant (HELLO) but its sender, like a real bus, and to the drive emulator

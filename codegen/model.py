@@ -14,7 +14,7 @@ not part of these functions: it belongs to the disturbance the UDE estimates and
 
 from __future__ import annotations
 
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 
 import casadi as ca
@@ -93,123 +93,102 @@ class Robot:
     def _sym(self, *names: str) -> list[ca.SX]:
         return [ca.SX.sym(name, self.n) for name in names]
 
-    def _fn(self, name: str, inputs: list[ca.SX], in_names: list[str], outputs, out_names):
-        return ca.Function(name, inputs, outputs, in_names, out_names, FN_OPTS)
+    def _function(self, name: str, args: str, outs: str, build) -> ca.Function:
+        """The CasADi function `name` of n-vectors named `args` ("q qd"): `build(*symbols)`
+        gives its output (or a tuple of them), named `outs`."""
+        syms = self._sym(*args.split())
+        out = build(*syms)
+        return ca.Function(name, syms, list(out) if isinstance(out, tuple) else [out],
+                           args.split(), outs.split(), FN_OPTS)
 
     # -- kinematics ------------------------------------------------------------------------
     @cached_property
     def fk(self) -> ca.Function:
         """4x4 pose of the tip link in the base frame, eq. (1)."""
-        (q,) = self._sym("q")
-        return self._fn("fk", [q], ["q"], [fk(self.chain, q)], ["T"])
+        return self._function("fk", "q", "T", lambda q: fk(self.chain, q))
 
     @cached_property
     def jacobian(self) -> ca.Function:
         """6xn space Jacobian, rows (ω, v): V_s = J q̇."""
-        (q,) = self._sym("q")
-        return self._fn("jacobian", [q], ["q"], [jacobian_space(self.chain, q)], ["J"])
+        return self._function("jacobian", "q", "J", lambda q: jacobian_space(self.chain, q))
 
     @cached_property
     def jacobian_body(self) -> ca.Function:
         """6xn body Jacobian of the tip, rows (ω, v), in the tip frame."""
-        (q,) = self._sym("q")
-        return self._fn("jacobian_body", [q], ["q"], [jacobian_body(self.chain, q)], ["Jb"])
+        return self._function("jacobian_body", "q", "Jb", lambda q: jacobian_body(self.chain, q))
 
     # -- dynamics --------------------------------------------------------------------------
     @cached_property
     def rnea(self) -> ca.Function:
         """τ = M(q) q̈ + C(q, q̇) q̇ + g(q), eq. (3)."""
-        q, qd, qdd = self._sym("q", "qd", "qdd")
-        return self._fn("rnea", [q, qd, qdd], ["q", "qd", "qdd"],
-                        [rnea(self.chain, q, qd, qdd)], ["tau"])
+        return self._function("rnea", "q qd qdd", "tau", partial(rnea, self.chain))
 
     @cached_property
     def rnea_bilinear(self) -> ca.Function:
         """M(q) ż + C(q, q̇) z + g(q) with the Christoffel C (eq. 17 with `--coriolis
         christoffel`)."""
-        q, qd, z, zd = self._sym("q", "qd", "z", "zd")
-        return self._fn("rnea_bilinear", [q, qd, z, zd], ["q", "qd", "z", "zd"],
-                        [rnea_bilinear(self.chain, q, qd, z, zd)], ["tau"])
+        return self._function("rnea_bilinear", "q qd z zd", "tau",
+                              partial(rnea_bilinear, self.chain))
 
     @cached_property
     def rnea_slotine_li(self) -> ca.Function:
         """M(q) ż + C_SL(q, q̇) z + g(q), the Slotine–Li C (Ṁ = C_SL + C_SLᵀ): the model part of
         the core's torque law, eq. (17)."""
-        q, qd, z, zd = self._sym("q", "qd", "z", "zd")
-        return self._fn("rnea_slotine_li", [q, qd, z, zd], ["q", "qd", "z", "zd"],
-                        [rnea_slotine_li(self.chain, q, qd, z, zd)], ["tau"])
+        return self._function("rnea_slotine_li", "q qd z zd", "tau",
+                              partial(rnea_slotine_li, self.chain))
 
     @cached_property
     def M(self) -> ca.Function:
         """Mass matrix M(q), armature included (CRBA)."""
-        (q,) = self._sym("q")
-        return self._fn("M", [q], ["q"], [crba(self.chain, q)], ["M"])
+        return self._function("M", "q", "M", partial(crba, self.chain))
 
     @cached_property
     def g(self) -> ca.Function:
         """Gravity torque g(q)."""
-        (q,) = self._sym("q")
-        return self._fn("g", [q], ["q"], [gravity_torque(self.chain, q)], ["g"])
+        return self._function("g", "q", "g", partial(gravity_torque, self.chain))
 
     @cached_property
     def C_times(self) -> ca.Function:
         """C(q, q̇) z with the Christoffel-consistent C, O(n)."""
-        q, qd, z = self._sym("q", "qd", "z")
         zero = ca.SX.zeros(self.n, 1)
-        return self._fn("C_times", [q, qd, z], ["q", "qd", "z"],
-                        [rnea_bilinear(self.chain, q, qd, z, zero, gravity=None)], ["Cz"])
+        return self._function("C_times", "q qd z", "Cz", lambda q, qd, z: rnea_bilinear(
+            self.chain, q, qd, z, zero, gravity=None))
 
     @cached_property
     def C(self) -> ca.Function:
         """The Christoffel-consistent Coriolis matrix C(q, q̇): Ṁ = C + Cᵀ."""
-        q, qd = self._sym("q", "qd")
-        return self._fn("C", [q, qd], ["q", "qd"], [coriolis_matrix(self.chain, q, qd)], ["C"])
-
-    @cached_property
-    def _PH(self) -> tuple[ca.SX, ...]:
-        q, qd = self._sym("q", "qd")
-        return (q, qd, *momentum_terms(self.chain, q, qd))
+        return self._function("C", "q qd", "C", partial(coriolis_matrix, self.chain))
 
     @cached_property
     def P(self) -> ca.Function:
         """P = M(q) q̇, eq. (6)."""
-        q, qd, P, _ = self._PH
-        return self._fn("P", [q, qd], ["q", "qd"], [P], ["P"])
+        return self._function("P", "q qd", "P", lambda q, qd: momentum_terms(self.chain, q, qd)[0])
 
     @cached_property
     def H(self) -> ca.Function:
         """H = −C(q, q̇)ᵀ q̇ + g(q), eq. (7)."""
-        q, qd, _, H = self._PH
-        return self._fn("H", [q, qd], ["q", "qd"], [H], ["H"])
+        return self._function("H", "q qd", "H", lambda q, qd: momentum_terms(self.chain, q, qd)[1])
 
     @cached_property
     def forward_dynamics(self) -> ca.Function:
         """q̈ = M⁻¹ (τ − C q̇ − g), by the articulated-body algorithm."""
-        q, qd, tau = self._sym("q", "qd", "tau")
-        return self._fn("forward_dynamics", [q, qd, tau], ["q", "qd", "tau"],
-                        [aba(self.chain, q, qd, tau)], ["qdd"])
+        return self._function("forward_dynamics", "q qd tau", "qdd", partial(aba, self.chain))
 
     @cached_property
     def kinetic_energy(self) -> ca.Function:
-        q, qd = self._sym("q", "qd")
-        return self._fn("kinetic_energy", [q, qd], ["q", "qd"],
-                        [kinetic_energy(self.chain, q, qd)], ["T"])
+        return self._function("kinetic_energy", "q qd", "T", partial(kinetic_energy, self.chain))
 
     @cached_property
     def potential_energy(self) -> ca.Function:
-        (q,) = self._sym("q")
-        return self._fn("potential_energy", [q], ["q"], [potential_energy(self.chain, q)], ["U"])
+        return self._function("potential_energy", "q", "U", partial(potential_energy, self.chain))
 
     @cached_property
     def control_terms(self) -> ca.Function:
         """What one control step needs from the model: M ż + C z + g (the core's Slotine–Li
         C), P and H, in one function (so common subexpressions — sin/cos, rotations, link
         twists — are computed once)."""
-        q, qd, z, zd = self._sym("q", "qd", "z", "zd")
-        P, H = momentum_terms(self.chain, q, qd)
-        return self._fn("control_terms", [q, qd, z, zd], ["q", "qd", "z", "zd"],
-                        [rnea_slotine_li(self.chain, q, qd, z, zd), P, H],
-                        ["tau_model", "P", "H"])
+        return self._function("control_terms", "q qd z zd", "tau_model P H", lambda q, qd, z, zd: (
+            rnea_slotine_li(self.chain, q, qd, z, zd), *momentum_terms(self.chain, q, qd)))
 
     FUNCTIONS = ("fk", "jacobian", "jacobian_body", "rnea", "rnea_bilinear", "rnea_slotine_li",
                  "M", "g", "C",

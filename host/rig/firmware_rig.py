@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 from tvude.codegen.errors import ModelError
+from tvude.codegen.names import Mode
 from tvude.host.sim.cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from tvude.host.wire.link import ArmLink, ArmState
 
@@ -35,7 +36,6 @@ MAGIC, VERSION = b"TC", 1
 HEADER = struct.Struct("<2sBBBBII")   # magic, version, flags, bus, length, id, cycle
 FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FLAG_CONTROL = 0x01, 0x02, 0x04, 0x10
 SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
-MODES = {"tvude": 0, "ude": 1, "pd": 2}
 HEARTBEAT_CYCLES = 250   # the rig's host HEARTBEAT, by cycles (the firmware's bound: 1.5 s)
 CYCLE_TIMEOUT = 2.0   # s of wall clock the firmware has for one cycle
 ARMED_STATE, TRACKING_STATE = 2, 3   # the firmware's states in its telemetry
@@ -364,7 +364,7 @@ class Rig:
                 if k >= ARM_CYCLES:
                     raise ModelError(f"the firmware did not arm within {ARM_CYCLES} cycles "
                                      f"(state {state[k - 1]}, reason {reason:#x})")
-                self.command("controller", MODES[controller])
+                self.command("controller", Mode[controller.upper()])
                 self.command("arm")
             tm = self.step(plant.time, setpoints.q[k], setpoints.qd[k], setpoints.qdd[k],
                            row[i_q * n:(i_q + 1) * n], row[i_qd * n:(i_qd + 1) * n])

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from tvude.codegen.errors import ModelError
+from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
 from .runlog import Samples, Tlog, run_figure, run_metrics, write_json, write_parquet
@@ -31,8 +32,6 @@ ARM_TIMEOUT = 3.0       # s for the firmware to report ARMED after the arm comma
 FIRST_STATE_TIMEOUT = 3.0  # s for the first ARM_JOINT_STATE after the HEARTBEAT
 END_CYCLES = 20         # cycles held at the end before disarming
 TAIL_REPORTS = 2        # telemetry reports the tail at rest lasts (beyond the end hold)
-CONTROLLER_IDS = {"tvude": 0, "ude": 1, "pd": 2}
-MAV_RESULT_ACCEPTED = 0
 
 
 @dataclass
@@ -122,9 +121,9 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
     from tvude.host.wire.link import ArmLink
 
     rate = opts.rate or _controller_rate(robot)
-    if opts.controller not in CONTROLLER_IDS:
+    if opts.controller not in CONTROLLERS:
         raise ModelError(f"controller '{opts.controller}' (known: "
-                         f"{', '.join(CONTROLLER_IDS)})")
+                         f"{', '.join(CONTROLLERS)})")
     if opts.can == "rig" and opts.link is not None:
         raise ModelError("--can rig: the rig's bus, with --sil only (an arm's bus is "
                          "INTERFACE:CHANNEL, e.g. socketcan:can0)")
@@ -330,12 +329,13 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
     gc.freeze()
     gc.disable()
     try:
-        result = _command(link, "controller", CONTROLLER_IDS[opts.controller])
-        if result != MAV_RESULT_ACCEPTED:
+        accepted = link.mav.MAV_RESULT_ACCEPTED
+        result = _command(link, "controller", opts.controller)
+        if result != accepted:
             raise ModelError(f"the firmware refused controller {opts.controller} "
                              f"(MAV_RESULT {result})")
         result = _command(link, "arm", 1)
-        if result != MAV_RESULT_ACCEPTED:
+        if result != accepted:
             raise ModelError(f"the firmware refused to arm (MAV_RESULT {result})")
         armed_by = clock() + ARM_TIMEOUT
         done_at = None

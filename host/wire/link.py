@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tvude.codegen.errors import ModelError
 from tvude.codegen.mavlink import FIRMWARE_COMPID, FIRMWARE_SYSID
+from tvude.codegen.names import Mode
 
 from . import mavlink_dialect as mavmod
 
@@ -33,7 +34,8 @@ COMMANDS = {"arm": ("MAV_CMD_COMPONENT_ARM_DISARM", 1.0),
             "disarm": ("MAV_CMD_COMPONENT_ARM_DISARM", 0.0),
             "controller": ("ARM_CMD_SET_CONTROLLER", None), "reset": ("ARM_CMD_RESET", 0.0),
             "hold": ("ARM_CMD_HOLD", 0.0), "compliant": ("ARM_CMD_COMPLIANT", None)}
-CONTROLLERS = {"tvude": 0, "ude": 1, "pd": 2}
+# ARM_CONTROLLER by name: the core's mode numbers (codegen/names.py, the dialect checked equal)
+CONTROLLERS = {m.name.lower(): m.value for m in Mode}
 SETPOINT_WIRE = np.float32   # ARM_SETPOINT's q_des, qd_des, qdd_des (codegen/dialect)
 
 

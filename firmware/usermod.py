@@ -14,7 +14,10 @@ from tvude.codegen.names import fill, micropython_module_names
 
 USERMOD = Path(__file__).parent / "usermod"
 MAVMOD = Path(__file__).parent / "mavmod"   # `tvmav`: the MAVLink framing (CRC, signing)
-FILES = ("modtvude.c", "micropython.mk", "micropython.cmake")
+# the module, one job a file (modtvude.c, the globals table, lists them), and its build files
+FILES = ("modtvude.c", "modtvude.h", "tvude_buffers.c", "tvude_controller.c", "tvude_codec.c",
+         "tvude_route.c", "tvude_stats.c", "tvude_feedback.c", "micropython.mk",
+         "micropython.cmake")
 MAV_FILES = ("modtvmav.c", "micropython.mk", "micropython.cmake")
 
 
@@ -25,7 +28,7 @@ def install_usermod(core_dir: Path) -> None:
     dest = Path(core_dir) / "usermod" / "tvude"
     dest.mkdir(parents=True, exist_ok=True)
     for name in FILES:
-        if name == "modtvude.c":
+        if name == "modtvude.c":   # the globals table, its names marked
             text = fill((USERMOD / name).read_text(), micropython_module_names())
             (dest / name).write_text(text)
         else:

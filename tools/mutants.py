@@ -330,7 +330,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "return np.asarray(values, dtype=float)",
       ("tests/test_link_setpoint_wire.py::"
        "test_send_setpoint_puts_on_the_wire_what_setpoint_on_wire_says",)),
-    M("bound-step-reads-tau-as-the-velocity-setpoint", "firmware/usermod/modtvude.c",
+    M("bound-step-reads-tau-as-the-velocity-setpoint", "firmware/usermod/tvude_controller.c",
       "memcpy(self->buf, args + 1, sizeof self->buf);",
       "memcpy(self->buf, args + 1, sizeof self->buf);\n    self->buf[3] = args[6];",
       ("tests/test_firmware_bound_step.py::"
@@ -349,7 +349,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "        if bounded:\n            lo = None",
       ("tests/test_firmware_frames.py::"
        "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
-    M("stats-done-times-nothing", "firmware/usermod/modtvude.c",
+    M("stats-done-times-nothing", "firmware/usermod/tvude_stats.c",
       ": tvude_ticks_diff(mp_hal_ticks_us(), self->begun);", ": 0;",
       ("tests/test_firmware_frames.py::"
        "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),

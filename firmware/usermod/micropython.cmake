@@ -4,6 +4,12 @@ add_library(usermod_tvude INTERFACE)
 
 target_sources(usermod_tvude INTERFACE
     ${CMAKE_CURRENT_LIST_DIR}/modtvude.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_buffers.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_controller.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_codec.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_route.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_stats.c
+    ${CMAKE_CURRENT_LIST_DIR}/tvude_feedback.c
     ${CMAKE_CURRENT_LIST_DIR}/../../tvude_gen.c
     ${CMAKE_CURRENT_LIST_DIR}/../../tvude.c
 )

@@ -4,7 +4,12 @@
 TVUDE_MOD_DIR := $(USERMOD_DIR)
 TVUDE_CORE_DIR := $(TVUDE_MOD_DIR)/../..
 
-SRC_USERMOD_C += $(TVUDE_MOD_DIR)/modtvude.c
+# the module's own sources, one job a file (modtvude.c lists them); all hold qstrs or
+# MP_ERROR_TEXT, so all are scanned
+SRC_USERMOD_C += $(TVUDE_MOD_DIR)/modtvude.c $(TVUDE_MOD_DIR)/tvude_buffers.c \
+    $(TVUDE_MOD_DIR)/tvude_controller.c $(TVUDE_MOD_DIR)/tvude_codec.c \
+    $(TVUDE_MOD_DIR)/tvude_route.c $(TVUDE_MOD_DIR)/tvude_stats.c \
+    $(TVUDE_MOD_DIR)/tvude_feedback.c
 # the core has no qstrs: library sources are not scanned for them
 SRC_USERMOD_LIB_C += $(TVUDE_CORE_DIR)/tvude_gen.c $(TVUDE_CORE_DIR)/tvude.c
 CFLAGS_USERMOD += -I$(TVUDE_CORE_DIR) -ffp-contract=off

@@ -31,6 +31,10 @@ def test_regular_wheel_installs_and_runs(tmp_path):
                    "tvude/codegen/robots/default_arm.toml", "tvude/host/cli.py",
                    "tvude/fmu/__init__.py"):
         assert needed in names, needed
+    from tvude.firmware.usermod import FILES  # the C module, one job a file, and its build files
+
+    for name in FILES:
+        assert f"tvude/firmware/usermod/{name}" in names, name
     assert any(n.endswith("entry_points.txt") for n in names)
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",

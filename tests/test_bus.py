@@ -267,7 +267,7 @@ def test_bad_bus_config_is_one_line(tmp_path, arm, capsys, table, message):
 
 
 FAKE_C_MODULE = """
-# stands in for the firmware's C module (firmware/usermod/modtvude.c on branch fw): the same
+# stands in for the firmware's C module (firmware/usermod/tvude_codec.c on branch fw): the same
 # semantics in Python, counting its calls
 CALLS = [0]
 

@@ -1,5 +1,5 @@
 """The core's step bound to the loop's buffers once (`tvude.Controller.bind`, firmware/usermod
-modtvude.c; the loop's TRACKING and HOLD steps, fw_app): calling the bound Step is
+tvude_controller.c; the loop's TRACKING and HOLD steps, fw_app): calling the bound Step is
 `Controller.step` on those six buffers, read in place at each call. Oracle: a second
 Controller stepped the unbound way on the same inputs, in the unix firmware's interpreter."""
 

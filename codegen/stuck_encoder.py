@@ -1,5 +1,5 @@
 """The constants of the firmware's stuck-encoder test (firmware/app/fw_feedback.py; in C,
-tvude.Feedback in firmware/usermod/modtvude.c), from the arm's inertia, torque and velocity
+tvude.Feedback in firmware/usermod/tvude_feedback.c), from the arm's inertia, torque and velocity
 limits, the control rate and the bus scales.
 
 The test: joint j's position bits changed last at speed v (the step over the cycles it took).

@@ -1,8 +1,15 @@
 """The arm's MAVLink 2 dialect (codegen/dialect/tvude_arm.xml) for the firmware: the message
 layouts read with pymavlink's own parser (`pymavlink.generator.mavparse`, the one mavgen
 uses, so ids, field order, offsets and CRC extras are mavgen's), emitted as a MicroPython
-module of constants, `tvude_mav.py`; and the PARAM table the firmware serves, `tvude_params.py`
-(the core's ParamTable with its ranges and the stability ceilings of codegen/gains.py).
+module of constants, `tvude_mav.py`; the dialect's states and reason bits under the names the
+firmware's code uses, `tvude_states.py` (FIRMWARE_NAMES); and the PARAM table the firmware
+serves, `tvude_params.py` (the core's ParamTable with its ranges and the stability ceilings of
+codegen/gains.py).
+
+ARM_CONTROLLER is the one enum of the dialect with a definition elsewhere, codegen/names.py's
+`Mode` (the core's mode numbers): the XML stays the hand-written file pymavlink's mavgen reads
+on the host and ground stations read as it is, so its entries are checked against `Mode`
+(check_dialect: every generator here refuses a dialect that differs) instead of generated.
 
 The framing (CRC, signing) is C in the firmware's `tvmav` module, which knows no message.
 """
@@ -10,6 +17,7 @@ The framing (CRC, signing) is C in the firmware's `tvmav` module, which knows no
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import io
 import math
@@ -34,7 +42,11 @@ FIRMWARE_MESSAGES = ("HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK", "PARAM_REQUEST_
 # the ones it sends whole with tvmav.frame (an OUT_<MSG> layout each)
 FIRMWARE_SENDS = ("HEARTBEAT", "COMMAND_ACK", "STATUSTEXT", "ARM_JOINT_STATE", "ARM_ESTIMATE",
                   "ARM_STATUS")
-FIRMWARE_ENUMS = ("ARM_STATE", "ARM_CONTROLLER", "ARM_REASON", "MAV_RESULT", "MAV_SEVERITY")
+FIRMWARE_ENUMS = ("MAV_RESULT", "MAV_SEVERITY")   # in tvude_mav.py under the dialect's names
+# the dialect's enums tvude_states.py gives the firmware, under shorter names:
+# enum -> (the entries' prefix in the dialect, the firmware's); ARM_STATE_HOLD is HOLD there,
+# ARM_REASON_STOP is R_STOP (latched or of the cycle alike: which is fw_app's business)
+FIRMWARE_NAMES = {"ARM_STATE": ("ARM_STATE_", ""), "ARM_REASON": ("ARM_REASON_", "R_")}
 FIRMWARE_ENTRIES = ("MAV_CMD_COMPONENT_ARM_DISARM", "ARM_CMD_SET_CONTROLLER", "ARM_CMD_RESET",
                     "ARM_CMD_HOLD", "ARM_CMD_COMPLIANT", "MAV_TYPE_GENERIC",
                     "MAV_AUTOPILOT_GENERIC", "MAV_MODE_FLAG_SAFETY_ARMED",
@@ -84,6 +96,8 @@ class Dialect:
     messages: dict      # name -> mavparse MAVType
     enums: dict         # enum name -> {entry name: value}
     sha256: str
+    docs: dict          # enum name -> {entry name: its description, one line}
+    bitmasks: frozenset   # the enums that are bit masks (bitmask="true")
 
 
 def load_dialect(xml: Path = DIALECT) -> Dialect:
@@ -92,7 +106,7 @@ def load_dialect(xml: Path = DIALECT) -> Dialect:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = dialect_folder(Path(tmp), xml)
-        messages, enums = {}, {}
+        messages, enums, docs, bitmasks = {}, {}, {}, set()
         for f in [path, *(Path(tmp) / n for n in INCLUDES)]:
             try:
                 with contextlib.redirect_stdout(io.StringIO()):   # its warnings on common.xml
@@ -103,7 +117,83 @@ def load_dialect(xml: Path = DIALECT) -> Dialect:
                 messages[m.name] = m
             for e in x.enum:
                 enums.setdefault(e.name, {}).update({en.name: en.value for en in e.entry})
-    return Dialect(messages, enums, dialect_sha256(xml))
+                docs.setdefault(e.name, {}).update({en.name: " ".join(en.description.split())
+                                                    for en in e.entry})
+                if e.bitmask:
+                    bitmasks.add(e.name)
+    return Dialect(messages, enums, dialect_sha256(xml), docs, frozenset(bitmasks))
+
+
+def enum_entries(d: Dialect, enum: str) -> dict[str, int]:
+    """{entry name: value} of one of the dialect's enums (mavparse's closing *_ENUM_END left
+    out)."""
+    if enum not in d.enums:
+        raise ModelError(f"{DIALECT.name}: no enum {enum}")
+    return {name: value for name, value in d.enums[enum].items()
+            if not name.endswith("_ENUM_END")}
+
+
+def check_dialect(d: Dialect) -> None:
+    """ARM_CONTROLLER's entries must be codegen/names.py's Mode, name for name and number for
+    number (the core's mode numbers: a SET_CONTROLLER's argument is one)."""
+    from .names import Mode
+
+    want = {f"ARM_CONTROLLER_{m.name}": m.value for m in Mode}
+    have = enum_entries(d, "ARM_CONTROLLER")
+    if have != want:
+        raise ModelError(f"{DIALECT.name}: ARM_CONTROLLER is {have}, but codegen/names.py's "
+                         f"Mode gives {want}")
+
+
+@functools.cache
+def _dialect_of(sha256: str) -> Dialect:
+    return load_dialect()
+
+
+def default_dialect() -> Dialect:
+    """load_dialect() of DIALECT, parsed once a process while the file stays the same."""
+    return _dialect_of(dialect_sha256())
+
+
+def firmware_names(d: Dialect | None = None) -> dict[str, dict[str, int]]:
+    """{enum: {firmware name: value}} of FIRMWARE_NAMES: tvude_states.py's constants
+    (tests/fw_names.py makes the tests' State and Reason of them)."""
+    d = d or default_dialect()
+    out = {}
+    for enum, (prefix, short) in FIRMWARE_NAMES.items():
+        entries = enum_entries(d, enum)
+        wrong = [name for name in entries if not name.startswith(prefix)]
+        if wrong:
+            raise ModelError(f"{DIALECT.name}: {enum} entries {wrong} lack the prefix {prefix}")
+        out[enum] = {short + name[len(prefix):]: value for name, value in entries.items()}
+    return out
+
+
+def _header(module: str, d: Dialect) -> str:
+    return (f"# {module}: generated by tvude {__version__} (tvude.codegen.mavlink) from "
+            f"{DIALECT.name} sha256 {d.sha256[:16]} with pymavlink {pymavlink_version()}'s "
+            "mavparse")
+
+
+def render_firmware_states(d: Dialect | None = None) -> str:
+    """tvude_states.py: the firmware's states (ARM_STATE_<X> as <X>) and reason bits
+    (ARM_REASON_<X> as R_<X>), as const(), each with its description in the dialect."""
+    d = d or load_dialect()
+    check_dialect(d)
+    lines = [_header("tvude_states.py", d),
+             '"""The firmware\'s states and reason bits: the dialect\'s ARM_STATE and ARM_REASON '
+             'under shorter names."""',
+             "from micropython import const"]
+    names = firmware_names(d)
+    for enum, (prefix, short) in FIRMWARE_NAMES.items():
+        docs = d.docs.get(enum, {})
+        lines += ["", f"# {enum} ({prefix}<X> as {short}<X>)"]
+        for (name, value), entry in zip(names[enum].items(), enum_entries(d, enum),
+                                        strict=True):
+            text = f"{name} = const({value:#06x})" if enum in d.bitmasks else \
+                f"{name} = const({value})"
+            lines.append(text + (f"  # {docs[entry]}" if docs.get(entry) else ""))
+    return "\n".join(lines) + "\n"
 
 
 def _const(name: str, value: int, note: str = "") -> str:
@@ -127,9 +217,8 @@ def render_firmware_codec(d: Dialect | None = None) -> str:
     `<MSG>_<FIELD>_T` (the type code); `OUT_<MSG>` (frame_layout) of the messages the firmware
     sends whole; the enums the firmware uses; `crc_extra(msgid)`."""
     d = d or load_dialect()
-    lines = [f"# tvude_mav.py: generated by tvude {__version__} (tvude.codegen.mavlink) from "
-             f"{DIALECT.name} sha256 {d.sha256[:16]} with pymavlink {pymavlink_version()}'s "
-             "mavparse",
+    check_dialect(d)
+    lines = [_header("tvude_mav.py", d),
              '"""The MAVLink 2 message layouts of the arm\'s link (constants only)."""',
              "from micropython import const", "",
              _const("FW_SYSID", FIRMWARE_SYSID), _const("FW_COMPID", FIRMWARE_COMPID), ""]
@@ -149,9 +238,8 @@ def render_firmware_codec(d: Dialect | None = None) -> str:
         lines.append("")
     lines.append("# enums")
     for enum in FIRMWARE_ENUMS:
-        for entry, value in d.enums[enum].items():
-            if not entry.endswith("_ENUM_END"):
-                lines.append(_const(entry, value))
+        for entry, value in enum_entries(d, enum).items():
+            lines.append(_const(entry, value))
     for entry in FIRMWARE_ENTRIES:
         value = next(v[entry] for v in d.enums.values() if entry in v)
         lines.append(_const(entry, value))
@@ -259,12 +347,24 @@ def _stuck_encoder_lines(robot, rate: float) -> list[str]:
                   float(table.get("tau_scale", SCALES["tau_scale"])))
 
 
-def write_firmware_modules(robot, params, settings, out: Path) -> list[Path]:
-    """tvude_mav.py and tvude_params.py into `out`."""
+def write_protocol_modules(out: Path, d: Dialect | None = None) -> list[Path]:
+    """The firmware's modules of the dialect, which no model changes, into `out`:
+    tvude_mav.py and tvude_states.py."""
+    d = d or load_dialect()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "tvude_mav.py", out / "tvude_params.py"]
-    paths[0].write_text(render_firmware_codec())
-    paths[1].write_text(render_param_module(robot, params, settings))
+    texts = {"tvude_mav.py": render_firmware_codec(d), "tvude_states.py":
+             render_firmware_states(d)}
+    for name, text in texts.items():
+        (out / name).write_text(text)
+    return [out / name for name in texts]
+
+
+def write_firmware_modules(robot, params, settings, out: Path) -> list[Path]:
+    """The firmware's generated modules beside the core's into `out`: those of the dialect
+    (write_protocol_modules) and tvude_params.py."""
+    paths = write_protocol_modules(out)
+    paths.append(Path(out) / "tvude_params.py")
+    paths[-1].write_text(render_param_module(robot, params, settings))
     return paths
 

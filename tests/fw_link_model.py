@@ -72,7 +72,7 @@ class LinkModel:
     counts: dict = field(default_factory=lambda: dict(unsigned=0, signature=0, replay=0,
                                                       bad=0))
     streams: list = field(default_factory=lambda: [None] * STREAMS)  # [key, ts] or None
-    rejected: int = 0      # rejections in the current cycle (the EV_BAD_LINK event)
+    rejected: int = 0      # rejections in the current cycle (the R_BAD_LINK event)
     n: int = 6             # the arm's joints (an ARM_SETPOINT's n must be this)
 
     def datagram(self, data: bytes) -> list[Accepted]:

@@ -3,7 +3,8 @@ the hub, the drives and the host's MAVLink link against the firmware running und
 unix MicroPython. Not the real rig (host/rig.py, whose own tests run the firmware in it): just
 enough to drive one cycle at a time and see what the firmware sent. Bus frames are the
 generated DBC's, encoded and decoded with cantools (fw_frames); link frames are pymavlink's
-(mavgen's module of the dialect), signed with KEY.
+(mavgen's module of the dialect), signed with KEY. The states are the generated ones
+(fw_names).
 """
 
 from __future__ import annotations
@@ -19,12 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import fw_frames
+from fw_names import State
 from tvude.host import mav
 
 HEADER = struct.Struct("<2sBBBBII")
 F_CONTROL = 0x10
 SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
-STATES = ("BOOT", "IDLE", "ARMED", "TRACKING", "HOLD", "FAULT")
 ARM, DISARM, RESET, MODE = 1, 2, 3, 4      # the driver's names for the MAVLink commands
 KEY = bytes(range(32))                     # the test link's signing key
 HOST = mav.encoder(KEY)                    # signs every frame it packs; timestamps ascend
@@ -98,7 +99,7 @@ def telemetry_of(msgs: dict, n: int) -> Telemetry:
 
     stats = (float(st.period_mean_us), float(st.jitter_us), float(st.max_exec_us),
              float(st.overruns))
-    return Telemetry(st.cycle, STATES[st.state], st.reason, st.core_status, stats, t(js.q),
+    return Telemetry(st.cycle, State(st.state).name, st.reason, st.core_status, stats, t(js.q),
                      t(js.qd), t(js.tau), t(es.d_hat), t(es.kappa), t(es.e))
 
 

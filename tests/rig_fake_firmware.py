@@ -7,7 +7,7 @@
 #       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
 # The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
 # its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib), read frame by
-# frame (fw_link_reader, beside this script).
+# frame (fw_link_reader, beside this script). The states: the generated tvude_states.py.
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
@@ -31,6 +31,7 @@ import fw_link_reader  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
 import tvude_mav as mavdef  # noqa: E402
+from tvude_states import ARMED, FAULT, IDLE, TRACKING  # noqa: E402
 
 host, port = arg("--rig").split(":")
 HUB = socket.getaddrinfo(host, int(port))[0][-1]
@@ -60,7 +61,7 @@ faults = [0] * N
 fb_seen = [False] * N
 cmd_buf = bytearray(bus.CMD_LEN)
 en_buf = bytearray(bus.ENABLE_LEN)
-state = 1  # IDLE
+state = IDLE
 have_setpoint = False
 enable_pending = False
 peer = None
@@ -124,9 +125,9 @@ def drain_link():
             have_setpoint = True
         elif kind == fw_link.COMMAND:
             code, a = mav.command(), mav.command_arg()
-            if code == 400 and a == 1 and state != 5:      # ARM
-                enable_pending, state = True, 2
-            elif code == 53750:                             # the controller
+            if code == mavdef.MAV_CMD_COMPONENT_ARM_DISARM and a == 1 and state != FAULT:
+                enable_pending, state = True, ARMED
+            elif code == mavdef.ARM_CMD_SET_CONTROLLER:
                 ctl.set_mode(a)
             mav.ack(code, 0)
 
@@ -142,17 +143,17 @@ def cycle(k):
             can.sendto(datagram(0, bus.BUS_OF_JOINT[j], bus.ENABLE_ID[j], k, en_buf), HUB)
         enable_pending = False
     for j in range(N):
-        if faults[j] & bus.FAULT_MASK and state in (2, 3):
-            state = 5  # FAULT, latched
-    if state == 2 and have_setpoint and all(fb_seen):
-        state = 3
+        if faults[j] & bus.FAULT_MASK and state in (ARMED, TRACKING):
+            state = FAULT  # latched
+    if state == ARMED and have_setpoint and all(fb_seen):
+        state = TRACKING
     status = 0
-    if state == 3:
+    if state == TRACKING:
         status = ctl.step(q, qd, q_des, qd_des, qdd_des, tau)
     else:
         for j in range(N):
             tau[j] = 0.0
-    if state in (2, 3, 5) and not 0 <= MUTE_AFTER < k:
+    if state in (ARMED, TRACKING, FAULT) and not 0 <= MUTE_AFTER < k:
         for j in range(N):
             bus.pack_cmd(cmd_buf, j, tau[j], k)
             can.sendto(datagram(0, bus.BUS_OF_JOINT[j], bus.CMD_ID[j], k, cmd_buf), HUB)

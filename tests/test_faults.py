@@ -25,6 +25,7 @@ import json
 import numpy as np
 import pytest
 from fw_fixtures import firmware, skip_unless
+from fw_names import Reason, State
 from tvude.host import faults
 from tvude.host.experiments import Settings, prepare
 
@@ -79,7 +80,7 @@ def test_host_link_loss_holds_within_the_watchdog_bound(bench, fw_cmd, reference
     assert "SETPOINT_TIMEOUT" in c.detail
     state = run.meta["fw_state"]
     k0 = faults.fault_cycle(bench)
-    held = int(np.argmax(state[k0:] == 4))
+    held = int(np.argmax(state[k0:] == State.HOLD))
     from tvude.codegen.bus import bus_definition
 
     bound = bus_definition(bench.robot, bench.settings.rate).watchdog.setpoint
@@ -146,7 +147,6 @@ def test_an_unknown_fault_is_one_line(fw_cmd, tmp_path, capsys):
 N = 6
 Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]
 FEEDBACK_CYCLES = 3          # the firmware's bound at 1 kHz (codegen/watchdog.py): checked below
-R_FEEDBACK_TIMEOUT, R_ENCODER_STUCK = 0x02, 0x4000
 QUANTUM = 2 * np.pi / 2**19  # the default arm's encoder (fmu/plant.py encoder_resolution)
 
 
@@ -202,7 +202,7 @@ def test_one_silent_drive_holds_within_the_bound(fw):
     _tracking(fw)
     states = [_cycle(fw, Q, joints=[0, 1, 3, 4, 5])[2] for _ in range(FEEDBACK_CYCLES + 1)]
     assert [t.state for t in states] == ["TRACKING"] * (FEEDBACK_CYCLES - 1) + ["HOLD"] * 2
-    assert states[-1].reason & 0xFF == R_FEEDBACK_TIMEOUT
+    assert states[-1].reason & 0xFF == Reason.R_FEEDBACK_TIMEOUT
 
 
 def _quantised(x):
@@ -248,7 +248,7 @@ def test_a_stuck_encoder_faults_and_disables_the_drives(fw):
         states.append(tel.state)
         enables += [d for _, i, d in frames if i in fw_frames.ids("enable")]
     assert states.index("FAULT") <= 1, states
-    assert states[-1] == "FAULT" and tel.reason & R_ENCODER_STUCK
+    assert states[-1] == "FAULT" and tel.reason & Reason.R_ENCODER_STUCK
     assert enables == [b"\x00"] * N
     # latched until RESET; then the joint at rest may be armed again (nothing says it moves)
     from fw_rig_driver import ARM, RESET, command
@@ -279,7 +279,7 @@ def test_encoder_stuck_cell_faults_before_the_arm_runs_away(bench, fw_cmd, refer
     ks = run.meta["stuck_k"]
     assert ks is not None and ks >= faults.fault_cycle(bench)
     state = run.meta["fw_state"]
-    assert (state[:ks] != 5).all() and int(np.argmax(state[ks:] == 5)) <= 5
+    assert (state[:ks] != State.FAULT).all() and int(np.argmax(state[ks:] == State.FAULT)) <= 5
     q = run.signals["q"]
     assert np.abs(q[ks:] - q[ks]).max() < 0.005
 

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 from fw_fixtures import skip_unless
+from fw_names import State
 from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot
 from tvude.host import faults
@@ -94,8 +95,8 @@ def test_a_burst_past_the_feedback_bound_holds_without_the_drives_timing_out_at_
     assert "DRIVE_FAULT" not in cell.detail
     k0 = faults.fault_cycle(bench)
     state = run.meta["fw_state"]
-    assert 4 in state[k0:k0 + defn.watchdog.feedback + 2]   # HOLD within the bound
-    assert 5 not in state                                   # and never FAULT
+    assert State.HOLD in state[k0:k0 + defn.watchdog.feedback + 2]   # within the bound
+    assert State.FAULT not in state
 
 
 def test_a_stuck_encoder_is_caught_at_250_hz():
@@ -104,7 +105,7 @@ def test_a_stuck_encoder_is_caught_at_250_hz():
     ks = run.meta["stuck_k"]
     assert ks is not None
     state = run.meta["fw_state"]
-    assert int(np.argmax(state[ks:] == 5)) <= 3
+    assert int(np.argmax(state[ks:] == State.FAULT)) <= 3
     q = run.signals["q"]
     assert np.abs(q[ks:] - q[ks]).max() < 0.005     # braked where it was
 

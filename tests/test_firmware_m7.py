@@ -8,6 +8,7 @@ import subprocess
 
 import pytest
 from fw_fixtures import firmware, skip_unless
+from fw_names import State
 from fw_qemu import run_on_m7, sim_script
 
 N = 6
@@ -33,7 +34,7 @@ def test_the_control_cycle_runs_on_the_emulated_cortex_m7(m7_elf):
     script = sim_script(N, CYCLES, Q, Q_DES)
     out = run_on_m7(m7_elf, script)
     states = bytes.fromhex(next(x for x in out.splitlines() if x.startswith("STATES")).split()[1])
-    assert list(states) == [1, 1] + [3] * (CYCLES - 2)      # IDLE, IDLE, TRACKING, ...
+    assert list(states) == [State.IDLE] * 2 + [State.TRACKING] * (CYCLES - 2)
     s = _fields(out)
     assert s["native"] == "1" and s["heap_locked"] == "1" and s["allocated"] == "0"
     assert int(s["reason"], 16) == 0 and s["cycles"] == str(CYCLES)

@@ -12,6 +12,7 @@ import fw_frames
 import numpy as np
 import pytest
 from fw_fixtures import firmware, robot_and_params, skip_unless
+from fw_names import Reason
 from fw_rig_driver import (
     ARM,
     DISARM,
@@ -29,10 +30,6 @@ Q = [0.1, 0.3, -0.2, 0.4, 0.0, 0.5]       # the arm's measured position (held st
 Q_DES = [0.12, 0.28, -0.2, 0.41, 0.02, 0.5]
 SETPOINT_CYCLES = 5                         # fw_app: 5 ms at 1 kHz
 FEEDBACK_CYCLES = 3                         # fw_app: 3 ms at 1 kHz
-R_SETPOINT_TIMEOUT, R_FEEDBACK_TIMEOUT, R_DRIVE_FAULT, R_NONFINITE, R_STOP, R_ALLOC = (
-    0x01, 0x02, 0x04, 0x08, 0x10, 0x40)
-R_HOST_LOST = 0x80
-EV_BAD_FRAME, EV_UNKNOWN_FRAME = 0x100, 0x200
 ENABLE, CMD, FB = fw_frames.ids("enable"), fw_frames.ids("cmd"), fw_frames.ids("fb")
 STOP = fw_frames.bus()[0].stop_id
 
@@ -114,7 +111,7 @@ def test_setpoint_stream_stopped_holds_within_the_bound(rig):
         torques, _, tel = rig.cycle(q=Q)             # no setpoint any more
         states.append(tel.state)
     assert states == ["TRACKING"] * (SETPOINT_CYCLES - 1) + ["HOLD"] * 3
-    assert tel.reason & 0xFF == R_SETPOINT_TIMEOUT
+    assert tel.reason & 0xFF == Reason.R_SETPOINT_TIMEOUT
     # HOLD holds the last good setpoint: the core's error is still its offset
     assert np.allclose(np.abs(tel.e), np.abs(np.subtract(Q_DES, Q)), atol=1e-6)
     assert all(math.isfinite(t) for t in torques.values()) and max(map(abs, tel.tau)) > 0.5
@@ -140,7 +137,7 @@ def test_only_a_signed_heartbeat_feeds_the_host_watchdog(rig):
             rig.send_link(heartbeat(watcher))
         states.append(rig.cycle(q=Q, setpoint_q=Q_DES)[2])
     held = next(i for i, t in enumerate(states) if t.state == "HOLD")
-    assert 1400 <= held <= 1500 and states[held].reason & R_HOST_LOST
+    assert 1400 <= held <= 1500 and states[held].reason & Reason.R_HOST_LOST
     assert "rejected_unsigned=0" in rig.close()   # ignored, not counted as a refusal
 
 
@@ -150,14 +147,14 @@ def test_feedback_stopped_holds_within_the_bound(rig):
               for _ in range(FEEDBACK_CYCLES + 1)]
     assert states == ["TRACKING"] * (FEEDBACK_CYCLES - 1) + ["HOLD"] * 2
     tel = rig.cycle(q=Q, setpoint_q=Q_DES, feedback=False)[2]
-    assert tel.reason & 0xFF == R_FEEDBACK_TIMEOUT
+    assert tel.reason & 0xFF == Reason.R_FEEDBACK_TIMEOUT
 
 
 def test_drive_fault_latches_fault_with_safe_torques_until_reset(rig):
     tracking(rig)
     qd = [0.0, 0.2, -0.1, 0.0, 0.3, 0.0]
     torques, _, tel = rig.cycle(q=Q, qd=qd, setpoint_q=Q_DES, faults=0x01)
-    assert tel.state == "FAULT" and tel.reason & R_DRIVE_FAULT
+    assert tel.state == "FAULT" and tel.reason & Reason.R_DRIVE_FAULT
     safe = safe_torques(Q, [fw_frames.fb_values(j, Q[j], qd[j])[1] for j in range(N)])
     assert np.allclose(tel.tau, safe, atol=1e-9)
     assert np.allclose([torques[j] for j in range(N)], safe, atol=5.1e-4)
@@ -195,7 +192,7 @@ def test_malformed_and_unknown_frames_are_counted_and_ignored(rig, micropython):
     rig.cycle(q=Q, setpoint_q=Q_DES)
     torques, _, tel = rig.cycle(q=Q, setpoint_q=Q_DES, extra=junk)
     assert tel.state == "TRACKING" and tel.reason & 0xFF == 0
-    assert tel.reason & EV_BAD_FRAME and tel.reason & EV_UNKNOWN_FRAME
+    assert tel.reason & Reason.R_BAD_FRAME and tel.reason & Reason.R_UNKNOWN_FRAME
     assert np.allclose(tel.q, Q, atol=1e-6)        # the feedback was not overwritten
     assert tel.tau == ref.tau and tel.cycle == ref.cycle    # bit for bit: nothing changed
     tel = rig.cycle(q=Q, setpoint_q=Q_DES)[2]
@@ -211,7 +208,7 @@ def test_stop_frame_zeroes_every_command_within_one_cycle(rig):
     torques, frames, tel = rig.cycle(q=Q, setpoint_q=Q_DES, extra=[frame(STOP, b"", bus=1)])
     cmds = [d for _, i, d in frames if i in CMD]
     assert len(cmds) == N and set(torques.values()) == {0.0}
-    assert tel.state == "FAULT" and tel.reason & R_STOP and set(tel.tau) == {0.0}
+    assert tel.state == "FAULT" and tel.reason & Reason.R_STOP and set(tel.tau) == {0.0}
     assert set(rig.cycle(q=Q, setpoint_q=Q_DES)[0].values()) == {0.0}   # latched
 
 
@@ -221,7 +218,7 @@ def test_nan_in_a_setpoint_faults(rig):
     bad[2] = float("nan")
     rig.send_link(setpoint(99, bad, [0.0] * N, [0.0] * N))
     torques, _, tel = rig.cycle(q=Q)
-    assert tel.state == "FAULT" and tel.reason & R_NONFINITE
+    assert tel.state == "FAULT" and tel.reason & Reason.R_NONFINITE
     assert np.allclose(tel.tau, safe_torques(Q, [0.0] * N), atol=1e-9)
     assert all(math.isfinite(t) for t in tel.tau)
 
@@ -238,7 +235,7 @@ def test_the_loop_allocates_nothing_after_start_up(rig):
         assert tel.state == "TRACKING", (k, tel)
     s = summary_fields(rig.close())
     assert s["native"] == "1" and s["heap_locked"] == "1"
-    assert int(s["reason"], 16) & R_ALLOC == 0
+    assert int(s["reason"], 16) & Reason.R_ALLOC == 0
     assert s["allocated"] == "0"
 
 
@@ -267,7 +264,7 @@ def test_a_codec_that_allocates_still_runs_with_the_heap_unlocked(micropython, t
     finally:
         s = summary_fields(rig.close())
     assert s["native"] == "1" and s["heap_locked"] == "0"
-    assert int(s["reason"], 16) & R_ALLOC == 0
+    assert int(s["reason"], 16) & Reason.R_ALLOC == 0
 
 
 def test_loop_statistics_count_a_missed_tick(rig):
@@ -279,9 +276,9 @@ def test_loop_statistics_count_a_missed_tick(rig):
     assert (period, jitter, overruns) == (1000.0, 0.0, 0.0) and 0 < max_us < 1e6
     rig.k += 1                                      # the rig skips cycle k
     tel = rig.cycle(q=Q, setpoint_q=Q_DES)[2]
-    assert tel.stats[3] == 1.0 and tel.stats[1] == 0.0 and tel.reason & 0x800
+    assert tel.stats[3] == 1.0 and tel.stats[1] == 0.0 and tel.reason & Reason.R_OVERRUN
     tel = rig.cycle(q=Q, setpoint_q=Q_DES)[2]
-    assert tel.stats[3] == 1.0 and tel.reason & 0x800 == 0
+    assert tel.stats[3] == 1.0 and tel.reason & Reason.R_OVERRUN == 0
 
 
 def test_without_the_c_module_the_portable_step_runs_the_same_loop(micropython, tmp_path):

@@ -22,6 +22,7 @@ import os
 import pytest
 from fw_fixtures import firmware, skip_unless
 from fw_link_model import TS_MAX, LinkModel, known
+from fw_names import Reason
 from fw_rig_driver import KEY, Rig, summary_fields
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -45,7 +46,6 @@ M = mav.dialect()
 R_ACCEPTED, R_TEMP, R_DENIED, R_UNSUPPORTED = (M.MAV_RESULT_ACCEPTED,
                                                M.MAV_RESULT_TEMPORARILY_REJECTED,
                                                M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED)
-EV_BAD_LINK = 0x400
 UNKNOWN_IDS = sorted({0x1234, 50000, 9, 0xFFFFFF} - set(known()))
 COMMON_IDS = [1, 24, 33]          # the dialect's, not the firmware's: skipped
 
@@ -271,7 +271,7 @@ class Session:
         assert (st_.rejected_unsigned, st_.rejected_signature, st_.rejected_replay,
                 st_.bad_messages) == (c["unsigned"], c["signature"], c["replay"],
                                       c["bad"] & 0xFFFF), where
-        assert bool(st_.reason & EV_BAD_LINK) == bool(self.model.rejected), where
+        assert bool(st_.reason & Reason.R_BAD_LINK) == bool(self.model.rejected), where
         assert [(m.command, m.result) for m in got if m.get_type() == "COMMAND_ACK"] == acks, \
             where
         assert [(m.param_index, m.param_value) for m in got
@@ -345,7 +345,8 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int,
             at = min(where, len(junk))
             tel = s.cycle(junk[:at] + [s.driver_setpoint()] + junk[at:])
             status = next(m for m in s.rig.received if m.get_type() == "ARM_STATUS")
-            assert tel.state == state and tel.reason & 0x30FF == 0, tel
+            latched = 0xFF | Reason.R_LIMIT | Reason.R_SUPERVISOR
+            assert tel.state == state and tel.reason & latched == 0, tel
             assert status.controller == 0, status        # no SET_CONTROLLER got through
     finally:
         summary = s.close()
@@ -357,7 +358,7 @@ def _run(micropython: str, cycles: list[list[tuple[bytes, bool]]], where: int,
             summary["rejected_replay"]) == tuple(str(c[k]) for k in ("bad", "unsigned",
                                                                      "signature", "replay"))
     assert summary["heap_locked"] == "1" and summary["allocated"] == "0", summary
-    assert int(summary["reason"], 16) & 0x40 == 0, summary      # R_ALLOC: nothing allocated
+    assert int(summary["reason"], 16) & Reason.R_ALLOC == 0, summary   # nothing allocated
 
 
 @BUDGET

@@ -21,7 +21,7 @@ from tvude.codegen.bus import FAULTS, bus_definition, write_bus
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
-from tvude.codegen.mavlink import render_firmware_codec
+from tvude.codegen.mavlink import write_protocol_modules
 from tvude.codegen.model import load_robot
 from tvude.firmware.build import APP
 from tvude.host.cli import main
@@ -50,7 +50,7 @@ def firmware_lib(arm, bench, tmp_path_factory):
     out = tmp_path_factory.mktemp("fw") / "core"
     generate_core(arm, bench.params, out, footprint=False,
                   gain_form=stability_settings(arm).gain_form, bus=bus_definition(arm, 1000.0))
-    (out / "micropython" / "tvude_mav.py").write_text(render_firmware_codec())
+    write_protocol_modules(out / "micropython")    # the link's modules (the dialect's)
     return out / "micropython"
 
 

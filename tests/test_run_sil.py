@@ -18,6 +18,7 @@ import pytest
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed")
 from fw_fixtures import firmware, skip_unless  # noqa: E402
+from fw_names import Reason  # noqa: E402
 from run_rig import PACE, FreeRig  # noqa: E402
 
 LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
@@ -105,7 +106,7 @@ def test_joint_limit_approached_is_stopped_before_it(fw_cmd, keyed, tmp_path, de
     print(f"joint limit: stopped at {reached:.4f} rad; limit {q_max:.4f}, less the margin "
           f"{soft:.4f}; {res.trip.cause}")
     assert reached <= soft + 2e-3   # the tracking lag of a stop on top of the plan
-    assert not any(s.reason & 0x1000 for s in res.samples.states)   # no ARM_REASON_LIMIT
+    assert not any(s.reason & Reason.R_LIMIT for s in res.samples.states)
 
 
 def _udp_port_of(pid: int) -> int:

@@ -28,12 +28,12 @@ import numpy as np
 import pytest
 import tvude.host.experiments as ex
 from fw_fixtures import firmware, robot_and_params, skip_unless
+from fw_names import Reason
 from tvude.codegen.bus import bus_definition
 from tvude.host.experiments import Settings, prepare, run_experiment, run_one
 from tvude.host.metrics import metrics
 from tvude.host.rig import run_sil
 
-R_ALLOC = 0x40
 SCENARIOS = ("free", "transient")
 CONTROLLERS = ("tvude", "pd")
 
@@ -134,7 +134,7 @@ def test_the_firmware_loop_allocated_nothing(both, scenario):
         assert s is not None, "the firmware printed no summary line"
         assert s["native"] == "1" and s["heap_locked"] == "1", s
         assert s["allocated"] == "0", s
-        assert int(s["reason"], 16) & R_ALLOC == 0, s
+        assert int(s["reason"], 16) & Reason.R_ALLOC == 0, s
         assert s["malformed_frames"] == s["unknown_frames"] == s["bad_link"] == "0", s
 
 

@@ -14,7 +14,7 @@ import json
 import sys
 import time
 
-IDLE, TRACKING = 1, 3      # ARM_STATE
+from fw_names import State  # beside this script: the generated ARM_STATE
 
 
 def dialect_connection(address: str):
@@ -49,7 +49,7 @@ def main(port: int, seconds: float) -> None:
         counts[kind] = counts.get(kind, 0) + 1
         if kind == "ARM_STATUS":
             states.add(int(msg.state))
-            if msg.state == IDLE and TRACKING in states:
+            if msg.state == State.IDLE and State.TRACKING in states:
                 break
         elif kind == "ARM_JOINT_STATE":
             seqs.append(int(msg.setpoint_seq))

@@ -10,7 +10,7 @@
   <dialect>0</dialect>
   <enums>
     <enum name="ARM_STATE">
-      <description>The firmware's state (firmware/app/fw_states.py).</description>
+      <description>The firmware's state (generated for the firmware as tvude_states.py: ARM_STATE_IDLE is IDLE there).</description>
       <entry value="0" name="ARM_STATE_BOOT"><description>Starting up: no feedback yet.</description></entry>
       <entry value="1" name="ARM_STATE_IDLE"><description>Drives disabled, torques zero.</description></entry>
       <entry value="2" name="ARM_STATE_ARMED"><description>Drives enabled, holding the present position.</description></entry>
@@ -25,7 +25,7 @@
       <entry value="2" name="ARM_CONTROLLER_PD"><description>PD with model feedforward.</description></entry>
     </enum>
     <enum name="ARM_REASON" bitmask="true">
-      <description>Why the firmware is in HOLD or FAULT (low byte, latched), and what happened this cycle (high byte).</description>
+      <description>Why the firmware is in HOLD or FAULT (latched until ARM_CMD_RESET, an arm or a disarm), and what happened this cycle (BAD_FRAME, UNKNOWN_FRAME, BAD_LINK, OVERRUN: not latched). The firmware's tvude_states.py names ARM_REASON_STOP R_STOP.</description>
       <entry value="1" name="ARM_REASON_SETPOINT_TIMEOUT"><description>No fresh setpoint within the bound.</description></entry>
       <entry value="2" name="ARM_REASON_FEEDBACK_TIMEOUT"><description>A drive's feedback missing within the bound.</description></entry>
       <entry value="4" name="ARM_REASON_DRIVE_FAULT"><description>A drive reported fault bits.</description></entry>

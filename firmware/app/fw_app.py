@@ -33,7 +33,7 @@ import micropython
 import tvude_params as prm
 from fw_build import PERIOD_US, RATE_HZ, TELEMETRY_DECIMATION, N
 from fw_control import BAD_INPUT, BAD_OUTPUT, MODES, NATIVE, SAFE, Control
-from fw_drives import R_SEEN, Drives
+from fw_drives import RT_SEEN, Drives
 from fw_feedback import Feedback
 from fw_link import (
     BAD,
@@ -47,29 +47,6 @@ from fw_link import (
     SEQ_MASK,
     Link,
     tvmav,
-)
-from fw_states import (
-    ARMED,
-    BOOT,
-    EV_BAD_FRAME,
-    EV_BAD_LINK,
-    EV_OVERRUN,
-    EV_UNKNOWN_FRAME,
-    FAULT,
-    HOLD,
-    IDLE,
-    R_ALLOC,
-    R_DRIVE_FAULT,
-    R_ENCODER_STUCK,
-    R_FEEDBACK_LOST,
-    R_FEEDBACK_TIMEOUT,
-    R_HOST_LOST,
-    R_LIMIT,
-    R_NONFINITE,
-    R_SETPOINT_TIMEOUT,
-    R_STOP,
-    R_SUPERVISOR,
-    TRACKING,
 )
 from fw_stats import Stats
 from micropython import const
@@ -105,6 +82,29 @@ from tvude_mav import (
     PARAM_REQUEST_READ_PARAM_ID,
     PARAM_SET_PARAM_ID,
     PARAM_SET_PARAM_VALUE,
+)
+from tvude_states import (
+    ARMED,
+    BOOT,
+    FAULT,
+    HOLD,
+    IDLE,
+    R_ALLOC,
+    R_BAD_FRAME,
+    R_BAD_LINK,
+    R_DRIVE_FAULT,
+    R_ENCODER_STUCK,
+    R_FEEDBACK_LOST,
+    R_FEEDBACK_TIMEOUT,
+    R_HOST_LOST,
+    R_LIMIT,
+    R_NONFINITE,
+    R_OVERRUN,
+    R_SETPOINT_TIMEOUT,
+    R_STOP,
+    R_SUPERVISOR,
+    R_UNKNOWN_FRAME,
+    TRACKING,
 )
 
 AGE_CAP = const(1 << 20)
@@ -205,7 +205,7 @@ class App:
         # the heap is locked in the loop when nothing in it allocates: the C core, and a
         # codec that passes the probe
         self.lock = NATIVE and self.drives.allocation_free()
-        self.routed = self.drives.routed   # [R_SEEN]: the joints whose feedback came
+        self.routed = self.drives.routed   # [RT_SEEN]: the joints whose feedback came
         # the hardware layer's per-cycle hooks, None where it has nothing to do there
         self.learn_peer = getattr(hw, "learn_peer", None)
         self.cycle_done = getattr(hw, "cycle_done", None)
@@ -232,7 +232,7 @@ class App:
         src = self.link_src
         while kind != NONE:
             if kind == BAD:              # refused, or a setpoint the full FIFO dropped
-                self.events |= EV_BAD_LINK
+                self.events |= R_BAD_LINK
             elif kind == NONFINITE:      # a NaN or an infinity in a setpoint
                 self._fault(R_NONFINITE)
             elif kind == HEARTBEAT:
@@ -393,9 +393,9 @@ class App:
         d = self.drives
         if d.events_unknown or d.events_malformed:   # this cycle's; read once, so cleared
             if d.events_unknown:
-                self.events |= EV_UNKNOWN_FRAME
+                self.events |= R_UNKNOWN_FRAME
             if d.events_malformed:
-                self.events |= EV_BAD_FRAME
+                self.events |= R_BAD_FRAME
             d.events_unknown = 0
             d.events_malformed = 0
         if d.stop:
@@ -468,7 +468,7 @@ class App:
         # since a setpoint and since the host's HEARTBEAT; the stuck-encoder test on this
         # cycle's frames (one C call, tvude.Feedback)
         routed = self.routed
-        self.fb_age = self.feedback.update(routed[R_SEEN])
+        self.fb_age = self.feedback.update(routed[RT_SEEN])
         if self.sp_age < AGE_CAP:
             self.sp_age += 1
         if self.host_age < AGE_CAP:
@@ -518,7 +518,7 @@ class App:
         if self.cycle_done is not None:
             self.cycle_done()
         self.stats.done()
-        routed[R_SEEN] = 0               # drives.new_cycle() (its events: _supervise)
+        routed[RT_SEEN] = 0               # drives.new_cycle() (its events: _supervise)
         self.events = 0
         self.cycle = (cycle + 1) & SEQ_MASK
 
@@ -573,7 +573,7 @@ class App:
                     sampled = True
                 stats_tick(hw.tick_us, missed)
                 if missed:
-                    self.events |= EV_OVERRUN
+                    self.events |= R_OVERRUN
                 cycle_once()
                 if lock:
                     heap_unlock()

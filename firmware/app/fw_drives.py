@@ -31,16 +31,16 @@ REC_DATA_AT = const(8)
 REC_DATA = max(8, bus.FB_LEN, bus.STATUS_LEN, bus.STOP_LEN)
 REC = REC_DATA_AT + REC_DATA
 RX_FRAMES = const(64)    # records of the receive buffer; a fuller cycle is sorted in parts
-# fx_route's out: the joints whose feedback came this cycle (kept across calls), and per call
-# the status joints (bit mask), STOP, unknown, malformed, the feedback's fault bits and the
-# joints that reported them
-R_SEEN = const(0)
-R_STATUS = const(1)
-R_STOP = const(2)
-R_UNKNOWN = const(3)
-R_MALFORMED = const(4)
-R_FAULTS = const(5)
-R_FAULT_JOINTS = const(6)
+# fx_route's out (the array `routed`, RT_* its places): the joints whose feedback came this
+# cycle (kept across calls), and per call the status joints (bit mask), STOP, unknown,
+# malformed, the feedback's fault bits and the joints that reported them
+RT_SEEN = const(0)
+RT_STATUS = const(1)
+RT_STOP = const(2)
+RT_UNKNOWN = const(3)
+RT_MALFORMED = const(4)
+RT_FAULTS = const(5)
+RT_FAULT_JOINTS = const(6)
 
 
 def put_record(buf, i, can_id, data):
@@ -92,7 +92,7 @@ class Drives:
         self.status_of = tuple(mv[j * bus.STATUS_LEN:(j + 1) * bus.STATUS_LEN]
                                for j in range(n))
         self.route_ids = array("i", list(bus.FB_ID) + list(bus.STATUS_ID) + [bus.STOP_ID])
-        # routed[R_SEEN]: the joints whose feedback arrived this cycle (bit mask)
+        # routed[RT_SEEN]: the joints whose feedback arrived this cycle (bit mask)
         self.routed = array("i", [0] * 7)
         if fx_route is not None:
             self.route = (REC, self.route_ids, self.fb_all, self.status_all, self.routed,
@@ -160,7 +160,7 @@ class Drives:
                 self.events_malformed += 1
                 return
             self.fb_of[j][:] = data          # unpacked by take(), with the others
-            self.routed[R_SEEN] |= 1 << j
+            self.routed[RT_SEEN] |= 1 << j
             self.pending |= 1 << j
             return
         if len(data) != bus.STATUS_LEN:
@@ -194,18 +194,18 @@ class Drives:
             i = fx_route(frames, i, count, self.route) if i < count else -1
 
     def _routed_rest(self, out):
-        if out[R_FAULTS]:
-            self.faults |= out[R_FAULTS]
-            self.fault_joints |= out[R_FAULT_JOINTS]
-        if out[R_STOP]:
+        if out[RT_FAULTS]:
+            self.faults |= out[RT_FAULTS]
+            self.fault_joints |= out[RT_FAULT_JOINTS]
+        if out[RT_STOP]:
             self.stop = True
-        if out[R_UNKNOWN]:
-            self.unknown += out[R_UNKNOWN]
-            self.events_unknown += out[R_UNKNOWN]
-        if out[R_MALFORMED]:
-            self.malformed += out[R_MALFORMED]
-            self.events_malformed += out[R_MALFORMED]
-        joints = out[R_STATUS]
+        if out[RT_UNKNOWN]:
+            self.unknown += out[RT_UNKNOWN]
+            self.events_unknown += out[RT_UNKNOWN]
+        if out[RT_MALFORMED]:
+            self.malformed += out[RT_MALFORMED]
+            self.events_malformed += out[RT_MALFORMED]
+        joints = out[RT_STATUS]
         if joints:
             for j in range(self.n):
                 if joints & (1 << j):
@@ -239,14 +239,14 @@ class Drives:
 
     def fresh(self):
         """True if every joint's feedback arrived this cycle."""
-        return self.routed[R_SEEN] == self.all_joints
+        return self.routed[RT_SEEN] == self.all_joints
 
     def seen(self):
         """The joints whose feedback arrived this cycle (bit mask)."""
-        return self.routed[R_SEEN]
+        return self.routed[RT_SEEN]
 
     def new_cycle(self):
-        self.routed[R_SEEN] = 0
+        self.routed[RT_SEEN] = 0
         self.events_unknown = 0
         self.events_malformed = 0
 

@@ -3,8 +3,8 @@ the hub, the drives and the host's MAVLink link against the firmware running und
 unix MicroPython. Not the real rig (host/rig.py, whose own tests run the firmware in it): just
 enough to drive one cycle at a time and see what the firmware sent. Bus frames are the
 generated DBC's, encoded and decoded with cantools (fw_frames); link frames are pymavlink's
-(mavgen's module of the dialect), signed with KEY. The states are the generated ones
-(fw_names).
+(mavgen's module of the dialect), signed with KEY. The datagrams are
+tvude.codegen.rig_protocol's, the states the generated ones (fw_names).
 """
 
 from __future__ import annotations
@@ -21,18 +21,24 @@ from pathlib import Path
 
 import fw_frames
 from fw_names import State
+from tvude.codegen.rig_protocol import (
+    BYE,
+    DONE,
+    FLAG_CONTROL,
+    HELLO,
+    SYNC,
+    pack_datagram,
+    unpack_datagram,
+)
 from tvude.host import mav
 
-HEADER = struct.Struct("<2sBBBBII")
-F_CONTROL = 0x10
-SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
 ARM, DISARM, RESET, MODE = 1, 2, 3, 4      # the driver's names for the MAVLink commands
 KEY = bytes(range(32))                     # the test link's signing key
 HOST = mav.encoder(KEY)                    # signs every frame it packs; timestamps ascend
 
 
 def frame(can_id: int, data: bytes, bus: int = 0, flags: int = 0, cycle: int = 0) -> bytes:
-    return HEADER.pack(b"TC", 1, flags, bus, len(data), can_id, cycle) + data
+    return pack_datagram(bus, can_id, data, cycle, flags)
 
 
 def _pack(msg, enc=None) -> bytes:
@@ -126,7 +132,8 @@ class Rig:
         self.decoder = mav.encoder(KEY)    # checks the firmware's signatures
         self.received: list = []           # every MAVLink message of the last cycle
         data, self.fw = self.hub.recvfrom(256)        # HELLO
-        assert HEADER.unpack_from(data)[2] & F_CONTROL and HEADER.unpack_from(data)[5] == HELLO
+        hello = unpack_datagram(data)
+        assert hello is not None and hello.control and hello.can_id == HELLO, data
         self.k = 0
         # the firmware sends to whoever spoke on its link first: a HEARTBEAT (the firmware
         # holds when the host's stop for 1.5 s: `heartbeats` sends one every cycle)
@@ -160,20 +167,20 @@ class Rig:
                                       bus=defn.bus_of_joint[j], cycle=self.k), self.fw)
         for d in extra:
             self.hub.sendto(d, self.fw)
-        self.hub.sendto(frame(SYNC, struct.pack("<d", self.k * 1e-3), flags=F_CONTROL,
+        self.hub.sendto(frame(SYNC, struct.pack("<d", self.k * 1e-3), flags=FLAG_CONTROL,
                               cycle=self.k), self.fw)
         torques, frames = {}, []
         while True:
             data, _ = self.hub.recvfrom(256)
-            _m, _v, flags, bus, dlc, can_id, cyc = HEADER.unpack_from(data)
-            if flags & F_CONTROL:
-                if can_id == DONE:
-                    assert cyc == self.k
+            d = unpack_datagram(data)
+            assert d is not None, data                 # the firmware sends none malformed
+            if d.control:
+                if d.can_id == DONE:
+                    assert d.cycle == self.k
                     break
                 continue
-            payload = data[HEADER.size:HEADER.size + dlc]
-            frames.append((bus, can_id, payload))
-            cmd = fw_frames.decode_cmd(can_id, payload)
+            frames.append((d.bus, d.can_id, d.data))
+            cmd = fw_frames.decode_cmd(d.can_id, d.data)
             if cmd is not None:
                 torques[cmd[0]] = cmd[1]
         telemetry = None
@@ -199,7 +206,7 @@ class Rig:
         if self.summary:
             return self.summary
         if self.proc.poll() is None:
-            self.hub.sendto(frame(BYE, b"", flags=F_CONTROL, cycle=self.k), self.fw)
+            self.hub.sendto(frame(BYE, b"", flags=FLAG_CONTROL, cycle=self.k), self.fw)
             try:
                 out, _ = self.proc.communicate(timeout=10)
             except subprocess.TimeoutExpired:

@@ -7,7 +7,8 @@
 #       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
 # The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
 # its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib), read frame by
-# frame (fw_link_reader, beside this script). The states: the generated tvude_states.py.
+# frame (fw_link_reader, beside this script). The datagrams: the generated tvude_rig.py in
+# --lib (codegen/rig_protocol.py); the states: tvude_states.py.
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
@@ -31,6 +32,7 @@ import fw_link_reader  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
 import tvude_mav as mavdef  # noqa: E402
+import tvude_rig as rig  # noqa: E402
 from tvude_states import ARMED, FAULT, IDLE, TRACKING  # noqa: E402
 
 host, port = arg("--rig").split(":")
@@ -47,11 +49,11 @@ link.bind(socket.getaddrinfo("127.0.0.1", LINK_PORT)[0][-1])
 
 
 def datagram(flags, bus_index, can_id, cycle, data):
-    return struct.pack("<2sBBBBII", b"TC", 1, flags, bus_index, len(data), can_id,
+    return struct.pack(rig.FORMAT, rig.MAGIC, rig.VERSION, flags, bus_index, len(data), can_id,
                        cycle) + bytes(data)
 
 
-can.sendto(datagram(0x10, 0, 3, 0, b""), HUB)  # HELLO
+can.sendto(datagram(rig.FLAG_CONTROL, 0, rig.HELLO, 0, b""), HUB)
 
 ctl = tvude_controller.Controller()
 q, qd = [0.0] * N, [0.0] * N
@@ -165,7 +167,7 @@ def cycle(k):
         Stats.overruns = unknown
         mav.telemetry(k, 1000, k, 0, state, 0, 0, status, Stats, 0, 0, *diag)
         mav.flush(io)
-    can.sendto(datagram(0x10, 0, 2, k, b""), HUB)  # DONE
+    can.sendto(datagram(rig.FLAG_CONTROL, 0, rig.DONE, k, b""), HUB)
 
 
 while True:
@@ -174,16 +176,16 @@ while True:
             drain_link()
             continue
         raw, _ = can.recvfrom(2048)
-        if len(raw) < 14 or raw[:2] != b"TC":
+        if len(raw) < rig.HEADER_LEN or raw[:2] != rig.MAGIC:
             unknown += 1
             continue
-        flags, bus_index, length = raw[3], raw[4], raw[5]
-        can_id, k = struct.unpack_from("<II", raw, 6)
-        data = raw[14:14 + length]
-        if flags & 0x10:
-            if can_id == 1:
+        _magic, _version, flags, bus_index, length, can_id, k = struct.unpack_from(
+            rig.FORMAT, raw)
+        data = raw[rig.HEADER_LEN:rig.HEADER_LEN + length]
+        if flags & rig.FLAG_CONTROL:
+            if can_id == rig.SYNC:
                 cycle(k)
-            elif can_id == 4:                 # BYE: the rig is done
+            elif can_id == rig.BYE:           # the rig is done
                 print("tvude-fw: stand-in")
                 raise SystemExit
             continue

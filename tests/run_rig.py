@@ -22,9 +22,10 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
     from tvude.codegen.model import load_robot
+    from tvude.codegen.rig_protocol import DONE, SYNC, control
     from tvude.host.experiments import Settings, prepare, run_setup
     from tvude.host.plant import PlantFMU
-    from tvude.host.rig import DONE, SYNC, Rig, control
+    from tvude.host.rig import Rig
 
     robot = load_robot(*robot_args)
     bench = prepare(robot, ["free"], ["tvude"], Settings(rate=rate), Path(work) / "bench")

@@ -27,10 +27,13 @@ def test_every_application_module_compiles_with_mpy_cross(tmp_path):
     assert {"main.py", "hw_teensy.py", "hw_rig.py", "fw_app.py"} <= {m.name for m in modules}
     from fw_frames import bus
     from tvude.codegen.bus import write_bus
+    from tvude.codegen.mavlink import write_protocol_modules
 
     write_bus(bus()[0], tmp_path / "gen")
     codec = tmp_path / "gen" / "micropython" / "tvude_bus.py"    # the generated bus codec
-    for src in [*modules, codec]:
+    # and the protocols' modules: tvude_mav, tvude_states, tvude_rig
+    protocols = write_protocol_modules(tmp_path / "gen" / "micropython")
+    for src in [*modules, codec, *protocols]:
         proc = _compile(src, tmp_path / (src.stem + ".mpy"))
         assert proc.returncode == 0, (src.name, proc.stderr)
         assert (tmp_path / (src.stem + ".mpy")).read_bytes()[:1] == b"M"   # an .mpy file

@@ -23,11 +23,12 @@ from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
 from tvude.codegen.mavlink import write_protocol_modules
 from tvude.codegen.model import load_robot
+from tvude.codegen.rig_protocol import CLIENT_HELLO, HELLO, unpack_datagram
 from tvude.firmware.build import APP
 from tvude.host.cli import main
 from tvude.host.experiments import Settings, prepare, run_one
 from tvude.host.plant import PlantFMU
-from tvude.host.rig import CLIENT_HELLO, HELLO, Rig, free_port, run_sil, unpack_datagram
+from tvude.host.rig import Rig, free_port, run_sil
 
 MICROPYTHON = shutil.which("micropython") or str(Path(sys.executable).with_name("micropython"))
 STAND_IN = Path(__file__).with_name("rig_fake_firmware.py")
@@ -50,7 +51,7 @@ def firmware_lib(arm, bench, tmp_path_factory):
     out = tmp_path_factory.mktemp("fw") / "core"
     generate_core(arm, bench.params, out, footprint=False,
                   gain_form=stability_settings(arm).gain_form, bus=bus_definition(arm, 1000.0))
-    write_protocol_modules(out / "micropython")    # the link's modules (the dialect's)
+    write_protocol_modules(out / "micropython")    # the link's and the rig's datagrams'
     return out / "micropython"
 
 

@@ -1,6 +1,7 @@
 """Hardware layer for the software-in-the-loop rig (RIG_CONTRACT §2, §5): CAN frames as UDP
 datagrams through the rig's hub on loopback, its SYNC datagram as the tick, DONE after the
-commands; the host link on its own UDP port.
+commands; the host link on its own UDP port. The datagrams' layout and codes are
+codegen/rig_protocol.py's (generated here as tvude_rig).
 
     micropython -m main --rig 127.0.0.1:PORT_BUS --link PORT [--key-file FILE]
 
@@ -24,6 +25,27 @@ import socket
 
 from micropython import const
 from tvude_bus import N_BUSES
+from tvude_rig import (
+    AT_BUS,
+    AT_CYCLE,
+    AT_FLAGS,
+    AT_ID,
+    AT_LENGTH,
+    AT_MAGIC,
+    AT_VERSION,
+    BYE,
+    DONE,
+    FLAG_CONTROL,
+    FLAG_EXTENDED,
+    FLAG_FD,
+    FLAG_REMOTE,
+    HEADER_LEN,
+    HELLO,
+    MAGIC,
+    MAX_DATA,
+    SYNC,
+    VERSION,
+)
 
 try:
     from tvude import recv_once
@@ -45,19 +67,13 @@ except ImportError:
         except OSError as exc:      # as tvmav.send_n: the error returned, not raised
             return -exc.errno
 
+
 MAVLINK_EPOCH = const(1420070400)   # 2015-01-01 in unix seconds
 
-HEADER = const(14)
-MAX_DATA = const(64)
-VERSION = const(1)
-F_EXT = const(0x01)
-F_FD = const(0x02)
-F_RTR = const(0x04)
-F_CONTROL = const(0x10)
-C_SYNC = const(1)
-C_DONE = const(2)
-C_HELLO = const(3)
-C_BYE = const(4)
+# the datagrams: codegen/rig_protocol.py (tvude_rig); ids and cycles are read into 30 bits
+# (small ints: nothing allocated; a CAN id has 29)
+MAGIC_0 = MAGIC[0]
+MAGIC_1 = MAGIC[1]
 MASK30 = const(0x3FFFFFFF)
 PEERS = const(4)              # clients served at once
 PEER_TTL_MS = const(3000)     # a client not heard this long gets nothing more (a ground
@@ -134,39 +150,39 @@ class Hardware:
         self.pending = []                         # (datagram, client) read by learn_peer
         self.pending_at = 0
         # one byte more than the largest frame, so that an over-long datagram shows
-        self.rx = bytearray(HEADER + MAX_DATA + 1)
+        self.rx = bytearray(HEADER_LEN + MAX_DATA + 1)
         rxv = memoryview(self.rx)
-        self.rx_data = tuple(rxv[HEADER:HEADER + n] for n in range(MAX_DATA + 1))
-        self.tx = bytearray(HEADER + MAX_DATA)
+        self.rx_data = tuple(rxv[HEADER_LEN:HEADER_LEN + n] for n in range(MAX_DATA + 1))
+        self.tx = bytearray(HEADER_LEN + MAX_DATA)
         self.txv = memoryview(self.tx)
-        self.tx_frames = tuple(self.txv[0:HEADER + n] for n in range(MAX_DATA + 1))
-        self.tx[0] = 0x54  # 'T'
-        self.tx[1] = 0x43  # 'C'
-        self.tx[2] = VERSION
+        self.tx_frames = tuple(self.txv[0:HEADER_LEN + n] for n in range(MAX_DATA + 1))
+        self.tx[AT_MAGIC] = MAGIC_0
+        self.tx[AT_MAGIC + 1] = MAGIC_1
+        self.tx[AT_VERSION] = VERSION
         self.k = 0
         self.k_last = -1
         self.tick_us = 0
         self.bad_datagrams = 0
         self.done_frame = self.tx_frames[0]
-        self._control(C_HELLO)
+        self._control(HELLO)
 
     def _header(self, flags, bus, dlc, can_id):
         t = self.tx
-        t[3] = flags
-        t[4] = bus
-        t[5] = dlc
-        t[6] = can_id & 0xFF
-        t[7] = (can_id >> 8) & 0xFF
-        t[8] = (can_id >> 16) & 0xFF
-        t[9] = (can_id >> 24) & 0xFF
+        t[AT_FLAGS] = flags
+        t[AT_BUS] = bus
+        t[AT_LENGTH] = dlc
+        t[AT_ID] = can_id & 0xFF
+        t[AT_ID + 1] = (can_id >> 8) & 0xFF
+        t[AT_ID + 2] = (can_id >> 16) & 0xFF
+        t[AT_ID + 3] = (can_id >> 24) & 0xFF
         k = self.k
-        t[10] = k & 0xFF
-        t[11] = (k >> 8) & 0xFF
-        t[12] = (k >> 16) & 0xFF
-        t[13] = (k >> 24) & 0xFF
+        t[AT_CYCLE] = k & 0xFF
+        t[AT_CYCLE + 1] = (k >> 8) & 0xFF
+        t[AT_CYCLE + 2] = (k >> 16) & 0xFF
+        t[AT_CYCLE + 3] = (k >> 24) & 0xFF
 
     def _control(self, code):
-        self._header(F_CONTROL, 0, 0, code)
+        self._header(FLAG_CONTROL, 0, 0, code)
         self.bus.send(self.tx_frames[0])
 
     def wait_tick(self, drives):
@@ -175,16 +191,19 @@ class Hardware:
         rx = self.rx
         while True:
             got = recv_once(self.bus, rx)
-            if got is None or got < HEADER or got > HEADER + MAX_DATA or rx[0] != 0x54 \
-                    or rx[1] != 0x43 or rx[2] != VERSION or rx[5] != got - HEADER:
+            if got is None or got < HEADER_LEN or got > HEADER_LEN + MAX_DATA \
+                    or rx[AT_MAGIC] != MAGIC_0 or rx[AT_MAGIC + 1] != MAGIC_1 \
+                    or rx[AT_VERSION] != VERSION or rx[AT_LENGTH] != got - HEADER_LEN:
                 self.bad_datagrams += 1
                 drives.events_malformed += 1
                 continue
-            flags = rx[3]
-            can_id = rx[6] | (rx[7] << 8) | (rx[8] << 16) | ((rx[9] & 0x3F) << 24)
-            if flags & F_CONTROL:
-                if can_id == C_SYNC:
-                    k = rx[10] | (rx[11] << 8) | (rx[12] << 16) | ((rx[13] & 0x3F) << 24)
+            flags = rx[AT_FLAGS]
+            can_id = rx[AT_ID] | (rx[AT_ID + 1] << 8) | (rx[AT_ID + 2] << 16) \
+                | ((rx[AT_ID + 3] & 0x3F) << 24)
+            if flags & FLAG_CONTROL:
+                if can_id == SYNC:
+                    k = rx[AT_CYCLE] | (rx[AT_CYCLE + 1] << 8) | (rx[AT_CYCLE + 2] << 16) \
+                        | ((rx[AT_CYCLE + 3] & 0x3F) << 24)
                     missed = 0
                     if self.k_last >= 0:
                         step = (k - self.k_last) & MASK30
@@ -194,14 +213,14 @@ class Hardware:
                     self.k = k
                     drives.flush()
                     return missed
-                if can_id == C_BYE:
+                if can_id == BYE:
                     drives.flush()
                     return -1
                 continue                     # HELLO etc. are not for us
-            if flags & (F_EXT | F_RTR) or rx[4] >= N_BUSES:
-                drives.put(-1, self.rx_data[got - HEADER])   # not a frame of this arm
+            if flags & (FLAG_EXTENDED | FLAG_REMOTE) or rx[AT_BUS] >= N_BUSES:
+                drives.put(-1, self.rx_data[got - HEADER_LEN])   # not a frame of this arm
             else:
-                drives.put(can_id, self.rx_data[got - HEADER])
+                drives.put(can_id, self.rx_data[got - HEADER_LEN])
 
     def _link_socket(self):
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -299,8 +318,8 @@ class Hardware:
 
     def can_send(self, bus, can_id, data):
         n = len(data)
-        self._header(F_FD if n > 8 else 0, bus, n, can_id)
-        self.txv[HEADER:HEADER + n] = data
+        self._header(FLAG_FD if n > 8 else 0, bus, n, can_id)
+        self.txv[HEADER_LEN:HEADER_LEN + n] = data
         self.bus.send(self.tx_frames[n])
 
     def can_send_all(self, bus_of, ids, datas):
@@ -308,4 +327,4 @@ class Hardware:
             self.can_send(bus_of[j], ids[j], datas[j])
 
     def cycle_done(self):
-        self._control(C_DONE)
+        self._control(DONE)

@@ -5,16 +5,18 @@
 #
 #   micropython rig_fake_firmware.py --lib CODEGEN_DIR/micropython --app firmware/app
 #       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
-# The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
-# its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib), read frame by
-# frame (fw_link_reader, beside this script). The datagrams: the generated tvude_rig.py in
-# --lib (codegen/rig_protocol.py); the states: tvude_states.py.
+# The host link is the firmware's own MAVLink module (fw_link; its C framing's Python twin,
+# fw_tvmav beside this script, installed as tvmav) on the generated layouts (tvude_mav.py in
+# --lib), read frame by frame (fw_link_reader, beside this script). The datagrams: the
+# generated tvude_rig.py in --lib (codegen/rig_protocol.py); the states: tvude_states.py.
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
 import socket
 import struct
 import sys
+
+import fw_tvmav
 
 args = sys.argv[1:]
 
@@ -25,6 +27,7 @@ def arg(name, default=None):
 
 sys.path.insert(0, arg("--lib", "."))
 sys.path.insert(0, arg("--app", "."))
+sys.modules["tvmav"] = fw_tvmav     # the plain interpreter has no C modules
 from array import array  # noqa: E402
 
 import fw_link  # noqa: E402

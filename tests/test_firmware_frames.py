@@ -1,7 +1,8 @@
 """The C module's frame calls inside the real unix firmware (its C module and frozen
 application): every received frame of a cycle sorted and unpacked in one call (fx_route,
 through fw_drives.Drives.on_frames), the Teensy layer's receive and send of every frame in
-one call each (can_recv_all, send_all), and tvude.Stats against its Python twin. machine.CAN
+one call each (can_recv_all, send_all), tvude.Stats and tvmav.pop against their Python twins
+(the tests' oracles: tests/fw_stats_twin.py, tests/fw_tvmav.py, on the path). machine.CAN
 does not run here; a Python class with its recv/send signature stands in for it. The frames
 are the DBC's, encoded and decoded by cantools on the host."""
 
@@ -12,7 +13,7 @@ import subprocess
 
 import fw_frames
 import pytest
-from fw_fixtures import firmware, skip_unless
+from fw_fixtures import TESTS, firmware, skip_unless
 
 N = 6
 
@@ -24,6 +25,9 @@ def micropython():
 
 
 def _run(micropython: str, script: str) -> dict[str, str]:
+    """The script's lines "KEY VALUE" as {KEY: VALUE}; the twins importable beside the frozen
+    application (after it on the path)."""
+    script = f"import sys\nsys.path.append({str(TESTS)!r})\n" + script
     out = subprocess.run([micropython, "-c", script], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -133,9 +137,10 @@ print('SENT', cans[0].sent, cans[1].sent, 'FAILED', failed)
 
 def test_c_statistics_match_their_python_twin(micropython):
     script = """
-import fw_stats, tvude
-c = tvude.Stats(1000, fw_stats.WINDOW)
-p = fw_stats.PyStats(1000)
+import fw_stats, fw_stats_twin
+c = fw_stats.Stats(1000)                            # the application's: tvude.Stats
+p = fw_stats_twin.PyStats(1000, fw_stats.WINDOW)
+print('WINDOW', fw_stats.WINDOW, fw_stats_twin.WINDOW, type(c).__name__)
 t = 5
 for k in range(700):
     t = (t + 1000 + (k % 7) * 3 - (300 if k % 97 == 0 else 0)) & 0x3FFFFFFF
@@ -150,6 +155,7 @@ print('LAST', c.mean, c.jitter, c.max_exec, c.overruns, c.nominal)
 """
     out = _run(micropython, script)
     assert "DIFF" not in out
+    assert out["WINDOW"] == "256 256 Stats"      # the twin's own (the plain runs') the same
     mean, jitter, max_exec, overruns, nominal = map(int, out["LAST"].split())
     assert nominal == 1000 and max_exec == 40 and overruns == 7 and jitter >= 300
     assert 990 < mean < 1020
@@ -160,8 +166,8 @@ def test_statistics_time_the_cycle_from_tick_to_done_themselves(micropython):
     (the C type and its Python twin alike): a cycle that busy-waits 3 ms takes ≥ 3 ms, and
     one right after its tick far less."""
     script = """
-import fw_stats, tvude, time
-for name, s in (('C', tvude.Stats(1000, fw_stats.WINDOW)), ('PY', fw_stats.PyStats(1000))):
+import fw_stats, fw_stats_twin, time
+for name, s in (('C', fw_stats.Stats(1000)), ('PY', fw_stats_twin.PyStats(1000))):
     s.tick(1000, 0)
     t = time.ticks_us()
     while time.ticks_diff(time.ticks_us(), t) < 3000:

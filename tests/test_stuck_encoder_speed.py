@@ -1,5 +1,6 @@
-"""codegen/stuck_encoder.speed_detected against the firmware's own test (fw_feedback's
-PyFeedback, the twin of the C module's tvude.Feedback, run here under CPython): a joint that
+"""codegen/stuck_encoder.speed_detected against the firmware's own test (PyFeedback, the
+twin of the C module's tvude.Feedback, tests/fw_feedback_twin.py, run here under CPython;
+tests/test_firmware_feedback.py holds the two equal cycle by cycle): a joint that
 learns its quantum creeping, then steps the same number of bits every cycle, then freezes, is
 caught at the speed speed_detected states and not one bit a cycle slower — at 250 Hz, where
 a cycle's allowed deceleration is most of that speed, as at 1 and 2 kHz. The bound before
@@ -21,18 +22,18 @@ from tvude.codegen.bus import SCALES
 from tvude.codegen.model import load_robot
 from tvude.codegen.stuck_encoder import constants, speed_detected
 
-APP = Path(__file__).resolve().parents[1] / "firmware" / "app"
+TWIN = Path(__file__).with_name("fw_feedback_twin.py")
 QUANTUM = 2 * math.pi / 2**19     # the default arm's encoders (fmu/plant.py)
 Q_SCALE, TAU_SCALE = SCALES["q_scale"], SCALES["tau_scale"]
 
 
 @pytest.fixture(scope="module")
 def fw_feedback():
-    if "micropython" not in sys.modules:     # fw_feedback's only MicroPython import
+    if "micropython" not in sys.modules:     # the twin's only MicroPython import
         shim = types.ModuleType("micropython")
         shim.const = lambda x: x
         sys.modules["micropython"] = shim
-    spec = importlib.util.spec_from_file_location("fw_feedback_cpython", APP / "fw_feedback.py")
+    spec = importlib.util.spec_from_file_location("fw_feedback_cpython", TWIN)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -344,7 +344,7 @@ MUTANTS: tuple[Mutant, ...] = (
       "if (!mp_obj_is_true(args[1])) {", "if (1) {",
       ("tests/test_firmware_frames.py::"
        "test_pop_from_a_bound_context_is_pop_with_six_arguments",)),
-    M("python-pop-context-bounds-inverted", "firmware/app/fw_tvmav.py",
+    M("python-pop-context-bounds-inverted", "tests/fw_tvmav.py",
       "        if not bounded:\n            lo = None",
       "        if bounded:\n            lo = None",
       ("tests/test_firmware_frames.py::"
@@ -353,7 +353,7 @@ MUTANTS: tuple[Mutant, ...] = (
       ": tvude_ticks_diff(mp_hal_ticks_us(), self->begun);", ": 0;",
       ("tests/test_firmware_frames.py::"
        "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),
-    M("python-stats-done-times-nothing", "firmware/app/fw_stats.py",
+    M("python-stats-done-times-nothing", "tests/fw_stats_twin.py",
       "exec_us = ticks_diff(ticks_us(), self.begun)", "exec_us = 0",
       ("tests/test_firmware_frames.py::"
        "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),
@@ -627,7 +627,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.blind_spots:
         mutants = tuple(m for m in mutants if m.blind_spot)
     global MICROPYTHON_TREE
-    if any(m.file.startswith("firmware/") for m in mutants):
+    # the firmware's mutants, and its twins' (tests/fw_*.py: their tests run the firmware)
+    if any(m.file.startswith(("firmware/", "tests/fw_")) for m in mutants):
         MICROPYTHON_TREE = _micropython_tree()
     results, timing = run_all(mutants, max(1, args.jobs), args.keep)
     killed = sum(r.killed for r in results)

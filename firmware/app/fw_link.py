@@ -19,6 +19,7 @@ a call from bytecode costs more on the M7 than the CRC of a whole frame.
 
 from array import array
 
+import tvmav
 from micropython import const
 from tvude_mav import (
     ARM_JOINT_STATE_TIME_USEC,
@@ -72,11 +73,6 @@ from tvude_mav import (
     PARAM_VALUE_PARAM_TYPE,
     PARAM_VALUE_PARAM_VALUE,
 )
-
-try:
-    import tvmav
-except ImportError:    # an interpreter without the C modules: the same in Python (allocates)
-    import fw_tvmav as tvmav
 
 BAD_CRC = tvmav.BAD_CRC
 OK_SIGNED = tvmav.OK_SIGNED

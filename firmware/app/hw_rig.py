@@ -24,6 +24,7 @@ import select
 import socket
 
 from micropython import const
+from tvmav import send_n
 from tvude_bus import N_BUSES
 from tvude_rig import (
     AT_BUS,
@@ -57,15 +58,6 @@ except ImportError:     # an interpreter without the C module (the portable step
             return None
         buf[0:len(data)] = data
         return len(data)
-
-try:
-    from tvmav import send_n
-except ImportError:
-    def send_n(sock, buf, n):
-        try:
-            return sock.send(memoryview(buf)[:n])
-        except OSError as exc:      # as tvmav.send_n: the error returned, not raised
-            return -exc.errno
 
 
 MAVLINK_EPOCH = const(1420070400)   # 2015-01-01 in unix seconds

@@ -1,6 +1,9 @@
-"""The C module `tvmav` (firmware/mavmod/modtvmav.c) in Python, for an interpreter built
-without it (the portable step, the rig's stand-in firmware): the same functions, the same
-results, but it allocates (floats, bytes, hashlib), so the loop then runs unlocked.
+"""The C module `tvmav` (firmware/mavmod/modtvmav.c) in Python: the tests' oracle of it, and
+its stand-in under the plain MicroPython interpreter (no C modules), installed there as
+`tvmav` by the tests (fw_fixtures.plain_app; the rig's stand-in firmware): the same functions,
+the same results, but it allocates (floats, bytes, hashlib). The firmware never imports it:
+every image has the C module. Compared with it in the unix firmware by
+tests/test_firmware_frames.py and, frame for frame, by tests/test_firmware_mavlink.py.
 """
 
 import struct

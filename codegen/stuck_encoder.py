@@ -75,13 +75,13 @@ def speed_detected(robot, rate: float, q_scale: float, quantum: float,
     """The slowest speed (rad/s) per joint at which a sticking encoder is caught, with the
     encoder's quantum `quantum` (rad): the joint stepping the same number of bus quanta every
     cycle, then its bits frozen, no braking commanded, in the firmware's own integers
-    (fw_feedback.StuckEncoder). Its speed bound is the step less a quantum less half a cycle
-    of the allowed deceleration; each cycle after, the distance it must have gone grows by the
-    bound less half a cycle's deceleration, until the bound is within a cycle's deceleration
-    of zero ("it may have stopped": the rest is not counted). Caught when that distance
-    reaches two quanta. At a low rate a cycle's deceleration is most of the speed: 0.30 rad/s
-    on the default arm's elbow at 250 Hz (19-bit encoders), 0.086 at 1 kHz; inf: never (a
-    quantum is more than the joint can move in a cycle)."""
+    (tvude.Feedback; StuckEncoder in its twin tests/fw_feedback_twin.py). Its speed bound is the
+    step less a quantum less half a cycle of the allowed deceleration; each cycle after, the
+    distance it must have gone grows by the bound less half a cycle's deceleration, until the
+    bound is within a cycle's deceleration of zero ("it may have stopped": the rest is not
+    counted). Caught when that distance reaches two quanta. At a low rate a cycle's deceleration
+    is most of the speed: 0.30 rad/s on the default arm's elbow at 250 Hz (19-bit encoders),
+    0.086 at 1 kHz; inf: never (a quantum is more than the joint can move in a cycle)."""
     c = constants(robot, rate, q_scale, tau_scale)
     f = 1 << c["ENC_SHIFT"]
     quanta = max(1, round(quantum / q_scale))
@@ -96,7 +96,7 @@ def speed_detected(robot, rate: float, q_scale: float, quantum: float,
 
 
 def _caught(step: int, quanta: int, a: int, f: int) -> bool:
-    """fw_feedback.StuckEncoder's _moved (dt = 1) and _coast, cycle after cycle."""
+    """StuckEncoder._moved (dt = 1) and _coast (tests/fw_feedback_twin.py), cycle after cycle."""
     v = (step - quanta) * f - a // 2
     x = 0
     while v > a:

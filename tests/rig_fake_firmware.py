@@ -5,15 +5,18 @@
 #
 #   micropython rig_fake_firmware.py --lib CODEGEN_DIR/micropython --app firmware/app
 #       [--mute-after K] [--hang-at K] --rig 127.0.0.1:PORT --link PORT [--key-file FILE]
-# The host link is the firmware's own MAVLink module (fw_link, with the Python fallback of
-# its C framing, fw_tvmav) on the generated layouts (tvude_mav.py in --lib), read frame by
-# frame (fw_link_reader, beside this script).
+# The host link is the firmware's own MAVLink module (fw_link; its C framing's Python twin,
+# fw_tvmav beside this script, installed as tvmav) on the generated layouts (tvude_mav.py in
+# --lib), read frame by frame (fw_link_reader, beside this script). The datagrams: the
+# generated tvude_rig.py in --lib (codegen/rig_protocol.py); the states: tvude_states.py.
 # --mute-after K: no CMD frames after cycle K (the drives' timeout); --hang-at K: never
 # answer SYNC(K) (the rig's cycle timeout).
 import select
 import socket
 import struct
 import sys
+
+import fw_tvmav
 
 args = sys.argv[1:]
 
@@ -24,6 +27,7 @@ def arg(name, default=None):
 
 sys.path.insert(0, arg("--lib", "."))
 sys.path.insert(0, arg("--app", "."))
+sys.modules["tvmav"] = fw_tvmav     # the plain interpreter has no C modules
 from array import array  # noqa: E402
 
 import fw_link  # noqa: E402
@@ -31,6 +35,8 @@ import fw_link_reader  # noqa: E402
 import tvude_bus as bus  # noqa: E402
 import tvude_controller  # noqa: E402
 import tvude_mav as mavdef  # noqa: E402
+import tvude_rig as rig  # noqa: E402
+from tvude_states import ARMED, FAULT, IDLE, TRACKING  # noqa: E402
 
 host, port = arg("--rig").split(":")
 HUB = socket.getaddrinfo(host, int(port))[0][-1]
@@ -46,11 +52,11 @@ link.bind(socket.getaddrinfo("127.0.0.1", LINK_PORT)[0][-1])
 
 
 def datagram(flags, bus_index, can_id, cycle, data):
-    return struct.pack("<2sBBBBII", b"TC", 1, flags, bus_index, len(data), can_id,
+    return struct.pack(rig.FORMAT, rig.MAGIC, rig.VERSION, flags, bus_index, len(data), can_id,
                        cycle) + bytes(data)
 
 
-can.sendto(datagram(0x10, 0, 3, 0, b""), HUB)  # HELLO
+can.sendto(datagram(rig.FLAG_CONTROL, 0, rig.HELLO, 0, b""), HUB)
 
 ctl = tvude_controller.Controller()
 q, qd = [0.0] * N, [0.0] * N
@@ -60,7 +66,7 @@ faults = [0] * N
 fb_seen = [False] * N
 cmd_buf = bytearray(bus.CMD_LEN)
 en_buf = bytearray(bus.ENABLE_LEN)
-state = 1  # IDLE
+state = IDLE
 have_setpoint = False
 enable_pending = False
 peer = None
@@ -124,9 +130,9 @@ def drain_link():
             have_setpoint = True
         elif kind == fw_link.COMMAND:
             code, a = mav.command(), mav.command_arg()
-            if code == 400 and a == 1 and state != 5:      # ARM
-                enable_pending, state = True, 2
-            elif code == 53750:                             # the controller
+            if code == mavdef.MAV_CMD_COMPONENT_ARM_DISARM and a == 1 and state != FAULT:
+                enable_pending, state = True, ARMED
+            elif code == mavdef.ARM_CMD_SET_CONTROLLER:
                 ctl.set_mode(a)
             mav.ack(code, 0)
 
@@ -142,17 +148,17 @@ def cycle(k):
             can.sendto(datagram(0, bus.BUS_OF_JOINT[j], bus.ENABLE_ID[j], k, en_buf), HUB)
         enable_pending = False
     for j in range(N):
-        if faults[j] & bus.FAULT_MASK and state in (2, 3):
-            state = 5  # FAULT, latched
-    if state == 2 and have_setpoint and all(fb_seen):
-        state = 3
+        if faults[j] & bus.FAULT_MASK and state in (ARMED, TRACKING):
+            state = FAULT  # latched
+    if state == ARMED and have_setpoint and all(fb_seen):
+        state = TRACKING
     status = 0
-    if state == 3:
+    if state == TRACKING:
         status = ctl.step(q, qd, q_des, qd_des, qdd_des, tau)
     else:
         for j in range(N):
             tau[j] = 0.0
-    if state in (2, 3, 5) and not 0 <= MUTE_AFTER < k:
+    if state in (ARMED, TRACKING, FAULT) and not 0 <= MUTE_AFTER < k:
         for j in range(N):
             bus.pack_cmd(cmd_buf, j, tau[j], k)
             can.sendto(datagram(0, bus.BUS_OF_JOINT[j], bus.CMD_ID[j], k, cmd_buf), HUB)
@@ -164,7 +170,7 @@ def cycle(k):
         Stats.overruns = unknown
         mav.telemetry(k, 1000, k, 0, state, 0, 0, status, Stats, 0, 0, *diag)
         mav.flush(io)
-    can.sendto(datagram(0x10, 0, 2, k, b""), HUB)  # DONE
+    can.sendto(datagram(rig.FLAG_CONTROL, 0, rig.DONE, k, b""), HUB)
 
 
 while True:
@@ -173,16 +179,16 @@ while True:
             drain_link()
             continue
         raw, _ = can.recvfrom(2048)
-        if len(raw) < 14 or raw[:2] != b"TC":
+        if len(raw) < rig.HEADER_LEN or raw[:2] != rig.MAGIC:
             unknown += 1
             continue
-        flags, bus_index, length = raw[3], raw[4], raw[5]
-        can_id, k = struct.unpack_from("<II", raw, 6)
-        data = raw[14:14 + length]
-        if flags & 0x10:
-            if can_id == 1:
+        _magic, _version, flags, bus_index, length, can_id, k = struct.unpack_from(
+            rig.FORMAT, raw)
+        data = raw[rig.HEADER_LEN:rig.HEADER_LEN + length]
+        if flags & rig.FLAG_CONTROL:
+            if can_id == rig.SYNC:
                 cycle(k)
-            elif can_id == 4:                 # BYE: the rig is done
+            elif can_id == rig.BYE:           # the rig is done
                 print("tvude-fw: stand-in")
                 raise SystemExit
             continue

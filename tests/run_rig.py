@@ -22,7 +22,8 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     import cantools
     from tvude.codegen.bus import bus_definition, write_bus
     from tvude.codegen.model import load_robot
-    from tvude.host.rig.firmware_rig import DONE, SYNC, Rig, control
+    from tvude.codegen.rig_protocol import DONE, SYNC, control
+    from tvude.host.rig.firmware_rig import Rig
     from tvude.host.sim.bench import Settings, prepare, run_setup
     from tvude.host.sim.plant_fmu import PlantFMU
 

@@ -2,9 +2,8 @@
 layouts read with pymavlink's own parser (`pymavlink.generator.mavparse`, the one mavgen
 uses, so ids, field order, offsets and CRC extras are mavgen's), emitted as a MicroPython
 module of constants, `tvude_mav.py`; the dialect's states and reason bits under the names the
-firmware's code uses, `tvude_states.py` (FIRMWARE_NAMES); and the PARAM table the firmware
-serves, `tvude_params.py` (the core's ParamTable with its ranges and the stability ceilings of
-codegen/gains.py).
+firmware's code uses, `tvude_states.py` (FIRMWARE_NAMES). The PARAM table the firmware
+serves is codegen/param_service.py's; codegen/firmware_modules.py writes them all.
 
 ARM_CONTROLLER is the one enum of the dialect with a definition elsewhere, codegen/names.py's
 `Mode` (the core's mode numbers): the XML stays the hand-written file pymavlink's mavgen reads
@@ -20,13 +19,10 @@ import contextlib
 import functools
 import hashlib
 import io
-import math
 import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from . import __version__
 from .errors import ModelError
@@ -47,6 +43,9 @@ FIRMWARE_ENUMS = ("MAV_RESULT", "MAV_SEVERITY")   # in tvude_mav.py under the di
 # enum -> (the entries' prefix in the dialect, the firmware's); ARM_STATE_HOLD is HOLD there,
 # ARM_REASON_STOP is R_STOP (latched or of the cycle alike: which is fw_app's business)
 FIRMWARE_NAMES = {"ARM_STATE": ("ARM_STATE_", ""), "ARM_REASON": ("ARM_REASON_", "R_")}
+# the ARM_REASON bits the firmware reports for the cycle they happened in, not latched (its
+# App.events; every other reason latches until RESET or re-ARM: App.reason)
+CYCLE_REASONS = ("BAD_FRAME", "UNKNOWN_FRAME", "BAD_LINK", "OVERRUN")
 FIRMWARE_ENTRIES = ("MAV_CMD_COMPONENT_ARM_DISARM", "ARM_CMD_SET_CONTROLLER", "ARM_CMD_RESET",
                     "ARM_CMD_HOLD", "ARM_CMD_COMPLIANT", "MAV_TYPE_GENERIC",
                     "MAV_AUTOPILOT_GENERIC", "MAV_MODE_FLAG_SAFETY_ARMED",
@@ -250,123 +249,3 @@ def render_firmware_codec(d: Dialect | None = None) -> str:
         lines.append(f"        return CRC_{name}")
     lines.append("    return -1")
     return "\n".join(lines) + "\n"
-
-
-# -- the PARAM table ---------------------------------------------------------------------------
-
-CEILING_GAINS = ("kd", "kappa_max", "kappa")   # the velocity gains codegen/gains.py bounds
-POS_LOW = 1e-30      # "> 0": the smallest value the firmware takes
-
-
-def param_entries(robot, params) -> list[dict]:
-    """One entry a MAVLink parameter, in the core's flat order: id, index, value, the range's
-    low and high (spec), live."""
-    from .params import PARAMS
-    from .spec import Check
-
-    out = []
-    for p in PARAMS:
-        lo = {Check.POS: POS_LOW, Check.NONNEG: 0.0, Check.FLAG: 0.0}.get(p.check, -math.inf)
-        hi = 1.0 if p.check == Check.FLAG else (p.high if p.high is not None else math.inf)
-        values = np.atleast_1d(params[p.name])
-        for j in range(p.size(robot.n)):
-            out.append(dict(id=p.param_id(j if p.per_joint else None), name=p.name,
-                            joint=j if p.per_joint else None, value=float(values[j]),
-                            low=lo, high=hi, live=p.live))
-    return out
-
-
-def stability_ceilings(robot, params, settings) -> dict[str, tuple[float, ...]]:
-    """Per bounded gain and joint the largest value the stability check admits with the
-    others as built (every joint's ceiling scaled alike from the build's gains: γ grows with
-    each gain, so raising one joint up to it keeps γ ≤ margin · γ_c)."""
-    from .gains import check_gains
-
-    report = check_gains(robot, params, settings)
-    return {c.gain: tuple(float(v) for v in c.safe) for c in report.checks}
-
-
-def _float32_up(x: float) -> float:
-    """The smallest float32 ≥ x: PARAM_SET carries float32, so a gain at its bound arrives
-    rounded to one (at most one float32 ulp, 6e-8 relative, above the margin's bound)."""
-    f = np.float32(x)
-    return float(f if float(f) >= x else np.nextafter(f, np.float32(np.inf)))
-
-
-def _floats(values) -> str:
-    # infinities as float("inf"): a frozen float constant must fit a float32 too (mpy-tool)
-    return "array('d', [" + ", ".join(repr(float(v)) if math.isfinite(v) else
-                                      ('float("inf")' if v > 0 else '-float("inf")')
-                                      for v in values) + "])"
-
-
-def render_param_module(robot, params, settings) -> str:
-    """tvude_params.py: the firmware's PARAM table (ids, ranges, ceilings, live flags), the
-    flat offsets of the gains the compliant reaction changes, and the joint limits of the
-    firmware's guard."""
-    entries = param_entries(robot, params)
-    ceil = stability_ceilings(robot, params, settings)
-    ceilings = []
-    for e in entries:
-        c = ceil.get(e["name"])
-        ceilings.append(min(e["high"], _float32_up(c[e["joint"]])) if c is not None
-                        else e["high"])
-    ids = b"".join(e["id"].encode().ljust(16, b"\0") for e in entries)
-    from .params import layout
-
-    at = {name: sl.start for name, sl in layout(robot.n).items()}
-    lines = [f"# tvude_params.py: generated by tvude {__version__} (tvude.codegen.mavlink) "
-             f"for {robot.name} at {settings.rate:g} Hz, {settings.delay} steps delay, "
-             f"margin {settings.margin:g}",
-             '"""The PARAM table the firmware serves: the core\'s ParamTable, flat."""',
-             "from array import array", "", "from micropython import const", "",
-             _const("COUNT", len(entries)),
-             f"IDS = {ids!r}",
-             f"LOW = {_floats(e['low'] for e in entries)}",
-             f"HIGH = {_floats(e['high'] for e in entries)}   # the spec's range",
-             # float32s, as PARAM_SET's values: MicroPython reads a decimal only to within an
-             # ulp, which put a ceiling just below the float32 it is rounded up to
-             f"CEILING = array('d', array('f', {_floats(ceilings)}))   # and the stability "
-             "bound (codegen/gains.py)",
-             f"LIVE = {bytes(int(e['live']) for e in entries)!r}",
-             _const("KAPPA_AT", at["kappa"]), _const("KAPPA_MAX_AT", at["kappa_max"]),
-             _const("LAM_AT", at["lam"]), _const("KP_AT", at["kp"]),
-             f"Q_MIN = {_floats(robot.q_min)}",
-             f"Q_MAX = {_floats(robot.q_max)}",
-             *_stuck_encoder_lines(robot, 1.0 / float(params["T"][0]))]
-    return "\n".join(lines) + "\n"
-
-
-def _stuck_encoder_lines(robot, rate: float) -> list[str]:
-    """The stuck-encoder test's constants (firmware/app/fw_feedback.py), for the bus's scales."""
-    from .bus import SCALES
-    from .stuck_encoder import render
-
-    table = robot.config.sections.get("bus", {}) or {}
-    return render(robot, rate, float(table.get("q_scale", SCALES["q_scale"])),
-                  float(table.get("tau_scale", SCALES["tau_scale"])))
-
-
-def write_protocol_modules(out: Path, d: Dialect | None = None) -> list[Path]:
-    """The firmware's modules of its two protocols, which no model changes, into `out`:
-    tvude_mav.py and tvude_states.py (the dialect), tvude_rig.py (codegen/rig_protocol.py)."""
-    from .rig_protocol import render_firmware_module
-
-    d = d or load_dialect()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    texts = {"tvude_mav.py": render_firmware_codec(d), "tvude_states.py":
-             render_firmware_states(d), "tvude_rig.py": render_firmware_module()}
-    for name, text in texts.items():
-        (out / name).write_text(text)
-    return [out / name for name in texts]
-
-
-def write_firmware_modules(robot, params, settings, out: Path) -> list[Path]:
-    """The firmware's generated modules beside the core's into `out`: those of the protocols
-    (write_protocol_modules) and tvude_params.py."""
-    paths = write_protocol_modules(out)
-    paths.append(Path(out) / "tvude_params.py")
-    paths[-1].write_text(render_param_module(robot, params, settings))
-    return paths
-

@@ -1,6 +1,6 @@
-"""The rig's datagram protocol (RIG_CONTRACT §2), defined once: a CAN frame, or a control
-message of the lockstep, as one UDP datagram between the rig's hub (host/rig.py), the
-firmware's rig layer (firmware/app/hw_rig.py), the tools on the bus (host/can_plugin.py) and
+"""The rig's datagram protocol (docs/bus.md, "The rig"), defined once: a CAN frame, or a control
+message of the lockstep, as one UDP datagram between the rig's hub (host/rig/firmware_rig.py),
+the firmware's rig layer (firmware/app/hw_rig.py), the tools on the bus (host/rig/can_plugin.py) and
 the tests' stand-ins (tests/fw_rig_driver.py, tests/rig_fake_firmware.py).
 
 A datagram is a 14-byte header, little endian, then the frame's data (0 to MAX_DATA bytes):

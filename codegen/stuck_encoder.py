@@ -122,3 +122,13 @@ def _check() -> None:   # pragma: no cover - a by-hand look at the default arm
     r = load_robot()
     print(constants(r, 1000.0, 1e-6, 1e-3))
     print(speed_detected(r, 1000.0, 1e-6, 2 * math.pi / 2**19))
+
+
+def firmware_constants(robot, rate: float) -> list[str]:
+    """The test's constants for the firmware (firmware/app/fw_feedback.py) at the bus's scales
+    (the config's `[bus]` table, else codegen/bus.py's defaults)."""
+    from .bus import SCALES
+
+    table = robot.config.sections.get("bus", {}) or {}
+    return render(robot, rate, float(table.get("q_scale", SCALES["q_scale"])),
+                  float(table.get("tau_scale", SCALES["tau_scale"])))

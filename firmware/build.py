@@ -31,7 +31,7 @@ from pathlib import Path
 from tvude.codegen import params as prm
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
-from tvude.codegen.mavlink import write_firmware_modules
+from tvude.codegen.firmware_modules import write_firmware_modules
 from tvude.codegen.model import Robot
 from tvude.codegen.outputs import atomic_folder
 

@@ -37,7 +37,8 @@ def plain_app(run: Path) -> Path:
     """The application from source in `run`, for the plain interpreter: firmware/app with
     the twins (TWINS) in place of the C modules (every firmware image has those, so the
     firmware itself never imports a twin). Without the generated modules: the caller writes
-    those (codegen.mavlink.write_firmware_modules, the core's micropython/, fw_build.py)."""
+    those (codegen.firmware_modules.write_firmware_modules, the core's micropython/,
+    fw_build.py)."""
     from tvude.firmware.build import APP
 
     shutil.copytree(APP, run, dirs_exist_ok=True)

@@ -1,4 +1,4 @@
-"""Test-side stand-in for the rig (RIG_CONTRACT §2–§3): a minimal CPython driver that plays
+"""Test-side stand-in for the rig (docs/bus.md, "The rig"): a minimal CPython driver that plays
 the hub, the drives and the host's MAVLink link against the firmware running under the real
 unix MicroPython. Not the real rig (host/rig/firmware_rig.py, whose own tests run the
 firmware in it): just enough to drive one cycle at a time and see what the firmware sent.

@@ -1,5 +1,6 @@
-# TEST STAND-IN, not the firmware: the real firmware (firmware/, branch fw) implements the
-# same side of RIG_CONTRACT.md. This MicroPython script follows the contract just enough to
+# TEST STAND-IN, not the firmware: the real firmware (firmware/app/hw_rig.py) implements the
+# same side of the rig's protocol (codegen/rig_protocol.py, docs/bus.md "The rig"). This
+# MicroPython script follows the protocol just enough to
 # test the rig: on SYNC it reads the FB frames, runs the generated portable controller
 # (tvude_controller.py) on the setpoint, sends the CMD frames, its telemetry and DONE.
 #

@@ -84,10 +84,11 @@ def test_cited_docs_exist_and_nothing_outside_is_cited():
             continue
         text = path.read_text(errors="replace")
         rel = path.relative_to(ROOT)
+        if path.name == Path(__file__).name:
+            continue
         for m in re.finditer(r"\bdocs/([\w-]+\.md)", text):
             if not (ROOT / "docs" / m.group(1)).is_file():
                 cited.append(f"{rel}: docs/{m.group(1)}")
-        if path.name != Path(__file__).name and re.search(r"DESIGN §|DESIGN\.md|RIG_CONTRACT",
-                                                          text):
+        if re.search(r"DESIGN §|DESIGN\.md|RIG_CONTRACT", text):
             outside.append(str(rel))
     assert cited == [] and outside == []

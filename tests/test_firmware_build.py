@@ -27,7 +27,7 @@ def test_every_application_module_compiles_with_mpy_cross(tmp_path):
     assert {"main.py", "hw_teensy.py", "hw_rig.py", "fw_app.py"} <= {m.name for m in modules}
     from fw_frames import bus
     from tvude.codegen.bus import write_bus
-    from tvude.codegen.mavlink import write_protocol_modules
+    from tvude.codegen.firmware_modules import write_protocol_modules
 
     write_bus(bus()[0], tmp_path / "gen")
     codec = tmp_path / "gen" / "micropython" / "tvude_bus.py"    # the generated bus codec

@@ -14,7 +14,6 @@ import struct
 import subprocess
 from pathlib import Path
 
-import pytest
 from fw_fixtures import firmware, plain_app, plain_micropython, robot_and_params, skip_unless
 from tvude.host.wire import mavlink_dialect as mav
 from tvude.host.wire.link import setpoint_on_wire
@@ -185,8 +184,8 @@ def test_firmware_frames_are_pymavlinks_and_it_reads_pymavlinks(tmp_path):
 def test_the_python_twin_of_the_c_module_gives_the_same_frames(tmp_path):
     """tests/fw_tvmav.py as tvmav under the plain unix MicroPython (no C modules): the same
     bytes."""
+    from tvude.codegen.firmware_modules import write_firmware_modules
     from tvude.codegen.gains import stability_settings
-    from tvude.codegen.mavlink import write_firmware_modules
 
     plain = plain_micropython()
     run = plain_app(tmp_path / "run")

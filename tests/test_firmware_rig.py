@@ -296,8 +296,8 @@ def test_without_the_c_module_the_portable_step_runs_the_same_loop(micropython, 
     run = plain_app(tmp_path / "run")
     for name in ("tvude_gen.py", "tvude_controller.py", "tvude_bus.py"):
         shutil.copyfile(core / "micropython" / name, run / name)
+    from tvude.codegen.firmware_modules import write_firmware_modules
     from tvude.codegen.gains import stability_settings
-    from tvude.codegen.mavlink import write_firmware_modules
 
     robot, params = robot_and_params()
     write_firmware_modules(robot, params, stability_settings(robot), run)   # the link's

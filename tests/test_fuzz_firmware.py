@@ -70,7 +70,7 @@ def _pack(msg, key, sysid=255, compid=190, link_id=0, ts=TS0, seq=0) -> bytes:
 
 def param_ids() -> list[bytes]:
     from fw_fixtures import robot_and_params
-    from tvude.codegen.mavlink import param_entries
+    from tvude.codegen.param_service import param_entries
 
     return [e["id"].encode() for e in param_entries(*robot_and_params())]
 
@@ -79,7 +79,7 @@ def param_values() -> list[float]:
     """The firmware's PARAM table as built, as float32 on the wire (the spec's oracle)."""
     import numpy as np
     from fw_fixtures import robot_and_params
-    from tvude.codegen.mavlink import param_entries
+    from tvude.codegen.param_service import param_entries
 
     return [float(np.float32(e["value"])) for e in param_entries(*robot_and_params())]
 

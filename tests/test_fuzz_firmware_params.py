@@ -2,7 +2,7 @@
 test_fuzz_firmware.py): validly signed PARAM_SETs with random ids (unknown, 16 bytes without
 a NUL, a known id with bytes after its NUL, read-only ones while ARMED), values (NaN, ±inf,
 denormals, huge, negative, at and just above the stability ceiling) and types. The oracle is
-the ParamTable spec (codegen/mavlink.param_entries: ids, ranges, live; the stability
+the ParamTable spec (codegen/param_service.param_entries: ids, ranges, live; the stability
 ceilings of codegen/gains.py rounded up to a float32; ControllerParams.validate for the
 core's own check): each is applied and echoed in PARAM_VALUE with that value, or refused
 with the old value echoed and a STATUSTEXT saying why (docs/link.md, "Parameters")."""
@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from test_fuzz_firmware import BUDGET, KEY, M, Session, _event, _pack, micropython  # noqa: F401
 from tvude.codegen.errors import ModelError
 from tvude.codegen.gains import stability_settings
-from tvude.codegen.mavlink import _float32_up, param_entries, stability_ceilings
+from tvude.codegen.param_service import float32_up, param_entries, stability_ceilings
 from tvude.codegen.params import ControllerParams
 
 T_UNKNOWN = "PARAM_SET refused: unknown id"
@@ -34,7 +34,7 @@ def table():
     ceil = stability_ceilings(robot, params, stability_settings(robot))
     for e in entries:
         c = ceil.get(e["name"])
-        e["ceiling"] = min(e["high"], _float32_up(c[e["joint"]])) if c is not None \
+        e["ceiling"] = min(e["high"], float32_up(c[e["joint"]])) if c is not None \
             else e["high"]
     return entries
 

@@ -37,7 +37,7 @@ from tvude.host.study.seeds import STANDARD_ERRORS, chatter_over_seeds
 PAPER_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_pitch")
 RATES = (250, 500, 1000, 2000)
 DELAYS = (0, 1, 2)
-# the paper's gains read as motor-side values (×50): κ, κ_max = 3κ, K_d (DESIGN §3)
+# the paper's gains read as motor-side values (×50): κ, κ_max = 3κ, K_d (docs/background.md §3)
 PAPER_X50 = {"kappa": [30.0, 30.0, 30.0, 20.0, 20.0, 20.0],
              "kappa_max": [90.0, 90.0, 90.0, 60.0, 60.0, 60.0], "kd": [25.0] * 6}
 

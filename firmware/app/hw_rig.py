@@ -1,4 +1,4 @@
-"""Hardware layer for the software-in-the-loop rig (RIG_CONTRACT §2, §5): CAN frames as UDP
+"""Hardware layer for the software-in-the-loop rig (docs/bus.md, "The rig"): CAN frames as UDP
 datagrams through the rig's hub on loopback, its SYNC datagram as the tick, DONE after the
 commands; the host link on its own UDP port. The datagrams' layout and codes are
 codegen/rig_protocol.py's (generated here as tvude_rig).

@@ -19,8 +19,7 @@ import time
 from typing import Any
 
 import can
-
-from .firmware_rig import (
+from tvude.codegen.rig_protocol import (
     BYE,
     CLIENT_HELLO,
     FLAG_EXTENDED,

@@ -27,59 +27,25 @@ from pathlib import Path
 import numpy as np
 from tvude.codegen.errors import ModelError
 from tvude.codegen.names import Mode
+from tvude.codegen.rig_protocol import (
+    BYE,
+    CLIENT_HELLO,
+    DONE,
+    HELLO,
+    SYNC,
+    Datagram,
+    control,
+    pack_datagram,
+    unpack_datagram,
+)
 from tvude.host.sim.cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from tvude.host.wire.link import ArmLink, ArmState
 
 from .drives import DriveEmulator
 
-MAGIC, VERSION = b"TC", 1
-HEADER = struct.Struct("<2sBBBBII")   # magic, version, flags, bus, length, id, cycle
-FLAG_EXTENDED, FLAG_FD, FLAG_REMOTE, FLAG_CONTROL = 0x01, 0x02, 0x04, 0x10
-SYNC, DONE, HELLO, BYE = 1, 2, 3, 4
 HEARTBEAT_CYCLES = 250   # the rig's host HEARTBEAT, by cycles (the firmware's bound: 1.5 s)
 CYCLE_TIMEOUT = 2.0   # s of wall clock the firmware has for one cycle
-ARMED_STATE, TRACKING_STATE = 2, 3   # the firmware's states in its telemetry
 ARM_CYCLES = 100      # cycles the firmware has to arm
-CLIENT_HELLO = b"client"  # the data of a tool's HELLO (the python-can plugin); firmware: empty
-
-
-@dataclass(frozen=True)
-class Datagram:
-    flags: int
-    bus: int
-    can_id: int
-    cycle: int
-    data: bytes
-
-    @property
-    def control(self) -> bool:
-        return bool(self.flags & FLAG_CONTROL)
-
-
-def pack_datagram(bus: int, can_id: int, data: bytes, cycle: int = 0, flags: int = 0) -> bytes:
-    return HEADER.pack(MAGIC, VERSION, flags, bus, len(data), can_id, cycle & 0xFFFFFFFF) + data
-
-
-def unpack_datagram(raw: bytes) -> Datagram | None:
-    """A datagram of the rig's bus, or None if it is malformed."""
-    if len(raw) < HEADER.size:
-        return None
-    magic, version, flags, bus, length, can_id, cycle = HEADER.unpack_from(raw)
-    if magic != MAGIC or version != VERSION or length > 64 or len(raw) != HEADER.size + length:
-        return None
-    return Datagram(flags, bus, can_id, cycle, bytes(raw[HEADER.size:]))
-
-
-def control(code: int, cycle: int, data: bytes = b"") -> bytes:
-    return pack_datagram(0, code, data, cycle, FLAG_CONTROL)
-
-
-def parse_address(channel: str) -> tuple[str, int]:
-    host, _, port = channel.rpartition(":")
-    try:
-        return host or "127.0.0.1", int(port)
-    except ValueError:
-        raise ModelError(f"rig address '{channel}': expected HOST:PORT") from None
 
 
 def free_port() -> int:
@@ -347,6 +313,7 @@ class Rig:
         state = np.zeros(K, dtype=np.uint8)
         next_event, stride = 0, max(1, K // 100)
         armed, reason = False, 0
+        up = (self.link.mav.ARM_STATE_ARMED, self.link.mav.ARM_STATE_TRACKING)  # the dialect's
         brakes_on = None
         i_q, i_qd = PLANT_SIGNALS.index("q_meas"), PLANT_SIGNALS.index("qd_meas")
         for k in range(K):
@@ -374,7 +341,7 @@ class Rig:
             status[k], state[k], reason = tm.core_status, tm.state, tm.reason
             if k == 0 and gains:
                 self._check_gains(gains)
-            armed = armed or tm.state in (ARMED_STATE, TRACKING_STATE)
+            armed = armed or tm.state in up
             if self.inject is not None:
                 self.inject.after(self, k, tm)
             ctl["tau_drive"][k] = self.drives.apply(T)
@@ -420,7 +387,7 @@ def firmware_command(spec: str | Sequence[str]) -> list[str]:
 def gain_changes(bench, controller: str) -> dict[str, float]:
     """{MAVLink id: value} of the parameters the controller runs with that differ from the
     bench's own (those the firmware is built with): UDE's κ = κ_max, as float32."""
-    from tvude.codegen.mavlink import param_entries
+    from tvude.codegen.param_service import param_entries
 
     want = param_entries(bench.robot, bench.params_for(controller))
     have = param_entries(bench.robot, bench.params)

@@ -12,9 +12,11 @@ The firmware's code is a side too, by what it imports: each name it takes from a
 module must be in that module (test_the_firmware_imports_only_what_the_generated_modules_have),
 so a name renamed at its definition fails here and not only when an image is built.
 
-To add a table, or a side of one (the host's, once it is moved: the supervisor's states and
-reasons, the link's controller modes, the rig's use of codegen/rig_protocol): a function
-returning {name: value} and an entry in BOUNDARIES.
+The host is a side of the dialect's tables twice: pymavlink's module of the dialect (what the
+link decodes with) and the supervisor's tables; the link's controller names too.
+
+To add a table, or a side of one: a function returning {name: value} and an entry in
+BOUNDARIES.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from fw_fixtures import TESTS, firmware, skip_unless
 from tvude.codegen import names, rig_protocol
 from tvude.codegen.core import TEMPLATES
 from tvude.codegen.mavlink import (
+    CYCLE_REASONS,
     DIALECT,
     FIRMWARE_NAMES,
     check_dialect,
@@ -126,6 +129,48 @@ def usermod_table(tmp: Path) -> Table:
     return out
 
 
+def host_dialect(prefix: str) -> Table:
+    """pymavlink's module of the dialect, as the host uses it (host/wire/mavlink_dialect.py):
+    its constants `prefix`*, under the dialect's names less the prefix."""
+    from tvude.host.wire.mavlink_dialect import dialect
+
+    mav = dialect()
+    return {k.removeprefix(prefix): getattr(mav, k) for k in dir(mav)
+            if k.startswith(prefix) and not k.endswith("ENUM_END")}
+
+
+def host_supervisor(what: str) -> Table:
+    """host/run/supervisor.py's states, reasons, and the reasons it takes for one cycle's
+    (not in LATCHED_REASONS)."""
+    from tvude.host.run import supervisor as sv
+
+    if what == "states":
+        return dict(sv.FW_STATE)
+    if what == "reasons":
+        return {name: bit for bit, name in sv.REASON_NAMES.items()}
+    return {name: bit for bit, name in sv.REASON_NAMES.items() if not bit & sv.LATCHED_REASONS}
+
+
+def host_link_controllers() -> Table:
+    """host/wire/link.py's controller names (ArmLink.command's argument), upper-cased."""
+    from tvude.host.wire.link import CONTROLLERS
+
+    return {k.upper(): v for k, v in CONTROLLERS.items()}
+
+
+def fw_app_cycle_events() -> Table:
+    """The reasons firmware/app/fw_app.py ORs into `self.events` (reported for the cycle, not
+    latched), by their R_* names, with their values."""
+    tree = ast.parse((APP / "fw_app.py").read_text())
+    names_ = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.AugAssign) and isinstance(node.op, ast.BitOr) and \
+                getattr(node.target, "attr", None) == "events":
+            names_ |= {n.id for n in ast.walk(node.value) if isinstance(n, ast.Name)}
+    reasons = firmware_states("ARM_REASON")
+    return {n.removeprefix("R_"): reasons[n.removeprefix("R_")] for n in names_}
+
+
 def fw_control_modes() -> Table:
     """fw_control.MODES, the core's modes in ARM_CONTROLLER's order (a SET_CONTROLLER's
     argument indexes it): {mode: its index}."""
@@ -188,12 +233,22 @@ BOUNDARIES: tuple[Boundary, ...] = (
             lambda: {k.removeprefix("ARM_STATE_"): v for k, v in
                      default_dialect().enums["ARM_STATE"].items() if "ENUM_END" not in k},
         "firmware tvude_states.py": lambda: firmware_states("ARM_STATE"),
+        "host pymavlink module ARM_STATE_*": lambda: host_dialect("ARM_STATE_"),
+        "host/run/supervisor.py FW_STATE": lambda: host_supervisor("states"),
     }),
     Boundary("ARM_REASON", ("codegen/dialect/tvude_arm.xml", lambda: xml_enum("ARM_REASON")), {
         "mavparse (the generators' reading)":
             lambda: {k.removeprefix("ARM_REASON_"): v for k, v in
                      default_dialect().enums["ARM_REASON"].items() if "ENUM_END" not in k},
         "firmware tvude_states.py (R_*)": lambda: firmware_states("ARM_REASON"),
+        "host pymavlink module ARM_REASON_*": lambda: host_dialect("ARM_REASON_"),
+        "host/run/supervisor.py REASON_NAMES": lambda: host_supervisor("reasons"),
+    }),
+    Boundary("reasons of one cycle, not latched", (
+        "codegen/mavlink.py CYCLE_REASONS",
+        lambda: {n: xml_enum("ARM_REASON")[n] for n in CYCLE_REASONS}), {
+        "firmware fw_app.py App.events": fw_app_cycle_events,
+        "host/run/supervisor.py (not in LATCHED_REASONS)": lambda: host_supervisor("events"),
     }),
     Boundary("controller modes", ("codegen/names.py Mode",
                                   lambda: {m.name: m.value for m in names.Mode}), {
@@ -203,6 +258,8 @@ BOUNDARIES: tuple[Boundary, ...] = (
                                                portable_core().items()
                                                if k.startswith("MODE_")},
         "firmware fw_control.MODES (by index)": fw_control_modes,
+        "host pymavlink module ARM_CONTROLLER_*": lambda: host_dialect("ARM_CONTROLLER_"),
+        "host/wire/link.py CONTROLLERS": host_link_controllers,
     }),
     Boundary("core status bits", ("codegen/names.py STATUS_BITS",
                                   lambda: {n: b for n, b, _ in names.STATUS_BITS}), {
@@ -358,7 +415,7 @@ print(repr(ints(tvude_rig)))
 
 def test_the_generated_modules_are_the_same_bytes_each_time_and_name_their_source(tmp_path):
     from tvude.codegen import __version__
-    from tvude.codegen.mavlink import write_protocol_modules
+    from tvude.codegen.firmware_modules import write_protocol_modules
 
     first = {p.name: p.read_bytes() for p in write_protocol_modules(tmp_path / "a")}
     again = {p.name: p.read_bytes() for p in write_protocol_modules(tmp_path / "b")}

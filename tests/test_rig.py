@@ -17,11 +17,12 @@ import can
 import cantools
 import numpy as np
 import pytest
+from fw_names import State
 from tvude.codegen.bus import FAULTS, bus_definition, write_bus
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
+from tvude.codegen.firmware_modules import write_protocol_modules
 from tvude.codegen.gains import stability_settings
-from tvude.codegen.mavlink import write_protocol_modules
 from tvude.codegen.model import load_robot
 from tvude.codegen.rig_protocol import CLIENT_HELLO, HELLO, unpack_datagram
 from tvude.firmware.build import APP
@@ -91,7 +92,7 @@ def test_sil_tracks_the_direct_cosimulation(bench, firmware_lib):
     sil = run_sil(bench, "free", "tvude", stand_in(firmware_lib))
     ref = run_one(bench, "free", "tvude")
     assert sil.signals["q"].shape == ref.signals["q"].shape
-    assert np.all(sil.meta["fw_state"][-100:] == 3)  # TRACKING
+    assert np.all(sil.meta["fw_state"][-100:] == State.TRACKING)
     e_sil = sil.signals["q"] - sil.signals["q_des"]
     e_ref = ref.signals["q"] - ref.signals["q_des"]
     rms_sil, rms_ref = (np.sqrt(np.mean(e**2, axis=0)) for e in (e_sil, e_ref))

@@ -18,7 +18,7 @@ import pytest
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed")
 from fw_fixtures import firmware, skip_unless  # noqa: E402
-from fw_names import Reason  # noqa: E402
+from fw_names import Reason, State  # noqa: E402
 from run_rig import PACE, FreeRig  # noqa: E402
 
 LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
@@ -168,7 +168,7 @@ def test_host_killed_mid_move_firmware_holds(fw_cmd, keyed, tmp_path):
         sniff.close()
         rig.finish()
     assert status, "the firmware sent nothing after the host died"
-    hold = next(s for s in status if s[1] == 4)
+    hold = next(s for s in status if s[1] == State.HOLD)
     assert hold[2] & 0x01, f"reason {hold[2]:#x}: not SETPOINT_TIMEOUT"
     dry = [c for c, q in sorted(queued.items()) if q == 0 and c <= hold[0]]
     print(f"host killed: first status seen at cycle {status[0][0]}; buffer dry at cycle "
@@ -356,5 +356,5 @@ def test_ctrl_c_mid_move_holds_then_disarms(fw_cmd, keyed, tmp_path):
     assert "interrupted (Ctrl-C): hold, then disarm" in err and "→ disarmed" in err
     tlog = next(out.glob("*.tlog"))
     states = [m.state for m in read_tlog(tlog, dialect()) if m.get_type() == "ARM_STATUS"]
-    assert 3 in states                        # it was tracking ...
-    assert states[-1] == 1                    # ... and the firmware ends disarmed (IDLE)
+    assert State.TRACKING in states           # it was tracking ...
+    assert states[-1] == State.IDLE           # ... and the firmware ends disarmed

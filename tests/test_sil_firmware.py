@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 import tvude.host.sim.bench as ex
 from fw_fixtures import firmware, robot_and_params, skip_unless
-from fw_names import Reason
+from fw_names import Reason, State
 from tvude.codegen.bus import bus_definition
 from tvude.host.report.metrics import metrics
 from tvude.host.rig.firmware_rig import run_sil
@@ -107,7 +107,7 @@ def test_sil_with_the_real_firmware_tracks_the_cosimulation(both, scenario, cont
     ref, sil = (metrics(e)["scenarios"][scenario][controller] for e in both[:2])
     run = both[1].runs[scenario][controller]
     assert run.meta["via"] == "sil"
-    assert np.all(run.meta["fw_state"][-len(run.t):] == 3)   # TRACKING, every recorded cycle
+    assert np.all(run.meta["fw_state"][-len(run.t):] == State.TRACKING)   # every recorded cycle
     for j, a in ref["joints"].items():
         b, spread = sil["joints"][j], both[2][scenario, controller, j]
         assert abs(b["rms_e"] - a["rms_e"]) <= 0.02 * a["rms_e"] + 2e-6 + spread["rms_e"], \

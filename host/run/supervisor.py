@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from tvude.codegen.errors import ModelError
+from tvude.codegen.mavlink import CYCLE_REASONS, firmware_names
 
 WATCHES = ("position", "velocity", "torque", "tracking", "collision", "drive", "firmware",
            "link")
@@ -41,13 +42,16 @@ DEFAULT_REACTIONS = {"position": "stop", "velocity": "stop", "torque": "hold",
 # the run's states (docs/run.md has the table of transitions)
 IDLE, ARMING, RUNNING, STOPPING, HELD, COMPLIANT, DONE, LOST, DISARMED = (
     "idle", "arming", "running", "stopping", "held", "compliant", "done", "lost", "disarmed")
-# the firmware's states (codegen/dialect/tvude_arm.xml ARM_STATE)
-FW_IDLE, FW_ARMED, FW_TRACKING, FW_HOLD, FW_FAULT = 1, 2, 3, 4, 5
-FW_STATE_NAMES = {0: "BOOT", 1: "IDLE", 2: "ARMED", 3: "TRACKING", 4: "HOLD", 5: "FAULT"}
-REASON_NAMES = {1: "SETPOINT_TIMEOUT", 2: "FEEDBACK_TIMEOUT", 4: "DRIVE_FAULT",
-                8: "NONFINITE", 16: "STOP", 32: "FEEDBACK_LOST", 64: "ALLOC", 128: "HOST_LOST",
-                4096: "LIMIT", 8192: "SUPERVISOR", 16384: "ENCODER_STUCK"}
-LATCHED_REASONS = 0xFF | 0x1000 | 0x2000 | 0x4000  # the low byte, LIMIT, SUPERVISOR, ENCODER
+# the firmware's states and reason bits: the dialect's ARM_STATE and ARM_REASON
+# (codegen/dialect/tvude_arm.xml) under the names the firmware's code uses (its tvude_states.py
+# is generated from the same table)
+FW_STATE = firmware_names()["ARM_STATE"]          # {"IDLE": 1, ...}
+FW_IDLE, FW_ARMED, FW_TRACKING, FW_HOLD, FW_FAULT = (
+    FW_STATE[s] for s in ("IDLE", "ARMED", "TRACKING", "HOLD", "FAULT"))
+FW_STATE_NAMES = {v: k for k, v in FW_STATE.items()}
+REASON_NAMES = {v: k.removeprefix("R_") for k, v in firmware_names()["ARM_REASON"].items()}
+# what the firmware latches until RESET or re-ARM: every reason but those of one cycle
+LATCHED_REASONS = sum(v for v, k in REASON_NAMES.items() if k not in CYCLE_REASONS)
 
 
 def reason_text(reason: int) -> str:

@@ -4,6 +4,7 @@ and what the firmware and the supervisor did after each cycle (the reaction)."""
 from __future__ import annotations
 
 import numpy as np
+from tvude.host.run.supervisor import FW_TRACKING
 
 from .fault_catalogue import Fault
 
@@ -131,7 +132,8 @@ class Injector:
         if sup is None:
             return
         now = k / self.rate
-        if sup.state != RUNNING and state.state == 3 and sup.trip is None and k >= self.k_watch:
+        if sup.state != RUNNING and state.state == FW_TRACKING and sup.trip is None \
+                and k >= self.k_watch:
             sup.go(RUNNING, "firmware TRACKING", now, k)
         trip = sup.observe(state, now)
         # a fault in the plant's parameters (coarser encoders, other masses, more delay) acts

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from tvude.host.run.supervisor import FW_TRACKING
 
 from .fault_catalogue import TRACK_FRACTION, Fault
 from .fault_injection import Injector
@@ -39,7 +40,7 @@ def judge(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
     q, q_des = sig["q"], sig["q_des"]
     end = inj.reaction_k if inj.reaction_k is not None else len(q)
     fw = np.asarray(inj.fw_states)
-    left = np.flatnonzero(fw[k0:] != 3)   # the firmware left TRACKING
+    left = np.flatnonzero(fw[k0:] != FW_TRACKING)   # the firmware left TRACKING
     if len(left):
         end = min(end, k0 + int(left[0]))
     window = slice(k0, max(end, k0 + 1))

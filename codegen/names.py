@@ -18,6 +18,15 @@ from .spec import Check
 
 MARK = "@TVUDE_NAMES@"  # the line of a template that the generator fills in
 
+
+def enum_of(kind: type, name: str, table, doc: str):
+    """The `kind` (IntEnum or IntFlag) `name` of a table of (name, value, meaning) rows, the
+    form every boundary table here takes; `doc` says where its values go."""
+    enum = kind(name, [(row[0], row[1]) for row in table])
+    enum.__doc__ = doc
+    return enum
+
+
 # the controllers, in the order of their mode numbers
 CONTROLLERS = ("tvude", "ude", "pd")
 REPORT_ORDER = tuple(reversed(CONTROLLERS))  # tables and figures: the baseline first
@@ -32,8 +41,8 @@ STATUS_BITS: tuple[tuple[str, int, str], ...] = (
     ("BAD_OUTPUT", 0x08, "the control law gave NaN/Inf (latched)"),
     ("BAD_PARAMS", 0x10, "tvude_set_params refused a parameter set (latched)"),
 )
-Status = IntFlag("Status", [(name, bit) for name, bit, _ in STATUS_BITS])
-Status.__doc__ = "The status word tvude_step returns (TVUDE_* in tvude.h)."
+Status = enum_of(IntFlag, "Status", STATUS_BITS,
+                 "The status word tvude_step returns (TVUDE_* in tvude.h).")
 
 # the diagnostics of a step, n values each, in this order (TVUDE_DIAG_* in tvude_gen.h)
 DIAG = ("e", "S", "d_hat", "kappa", "sat")
@@ -59,8 +68,8 @@ IK_STATUS_BITS: tuple[tuple[str, int, str], ...] = (
     ("BAD_INPUT", 0x40, "NaN/Inf in the joint position or the reference: held still"),
     ("BAD_OUTPUT", 0x80, "the step failed numerically: held still"),
 )
-IKStatus = IntFlag("IKStatus", [(name, bit) for name, bit, _ in IK_STATUS_BITS])
-IKStatus.__doc__ = "The status word tvude_ik_step returns (TVUDE_IK_* in tvude_ik_gen.h)."
+IKStatus = enum_of(IntFlag, "IKStatus", IK_STATUS_BITS,
+                   "The status word tvude_ik_step returns (TVUDE_IK_* in tvude_ik_gen.h).")
 
 
 def fill(template: str, lines: list[str]) -> str:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ModelError
+from .names import enum_of
 
 MAGIC = b"TC"
 VERSION = 1
@@ -56,8 +57,7 @@ FLAG_BITS: tuple[tuple[str, int, str], ...] = (
     ("REMOTE", 0x04, "a remote (RTR) frame"),
     ("CONTROL", 0x10, "not a CAN frame: a control datagram, its code in the id field"),
 )
-Flag = IntFlag("Flag", [(name, bit) for name, bit, _ in FLAG_BITS])
-Flag.__doc__ = "The header's flags byte (FLAG_* in tvude_rig.py)."
+Flag = enum_of(IntFlag, "Flag", FLAG_BITS, "The header's flags byte (FLAG_* in tvude_rig.py).")
 
 # the control datagrams: name, code, meaning
 CONTROL_CODES: tuple[tuple[str, int, str], ...] = (
@@ -66,8 +66,8 @@ CONTROL_CODES: tuple[tuple[str, int, str], ...] = (
     ("HELLO", 3, "a participant to the hub: register me (data: CLIENT_HELLO for a tool)"),
     ("BYE", 4, "leave the bus; the rig to the firmware: stop (it prints its summary)"),
 )
-Control = IntEnum("Control", [(name, code) for name, code, _ in CONTROL_CODES])
-Control.__doc__ = "The control datagrams' codes (in the id field of a FLAG_CONTROL datagram)."
+Control = enum_of(IntEnum, "Control", CONTROL_CODES,
+                  "The control datagrams' codes (in the id field of a FLAG_CONTROL datagram).")
 
 CLIENT_HELLO = b"client"   # a tool's HELLO data (python-can's plugin); the firmware's: empty
 

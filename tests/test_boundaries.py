@@ -227,23 +227,24 @@ class Boundary:
     sides: dict[str, Callable[[], Table]]            # where -> its table
 
 
+def dialect_enum(enum: str, host: Callable[[], Table]) -> Boundary:
+    """One of the dialect's enums that the firmware and the host's supervisor name: the XML
+    against mavparse's reading (the generators'), the firmware's tvude_states.py, pymavlink's
+    module on the host and the supervisor's table `host`."""
+    prefix = enum + "_"
+    return Boundary(enum, ("codegen/dialect/tvude_arm.xml", lambda: xml_enum(enum)), {
+        "mavparse (the generators' reading)":
+            lambda: {k.removeprefix(prefix): v for k, v in
+                     default_dialect().enums[enum].items() if "ENUM_END" not in k},
+        "firmware tvude_states.py": lambda: firmware_states(enum),
+        f"host pymavlink module {prefix}*": lambda: host_dialect(prefix),
+        "host/run/supervisor.py": host,
+    })
+
+
 BOUNDARIES: tuple[Boundary, ...] = (
-    Boundary("ARM_STATE", ("codegen/dialect/tvude_arm.xml", lambda: xml_enum("ARM_STATE")), {
-        "mavparse (the generators' reading)":
-            lambda: {k.removeprefix("ARM_STATE_"): v for k, v in
-                     default_dialect().enums["ARM_STATE"].items() if "ENUM_END" not in k},
-        "firmware tvude_states.py": lambda: firmware_states("ARM_STATE"),
-        "host pymavlink module ARM_STATE_*": lambda: host_dialect("ARM_STATE_"),
-        "host/run/supervisor.py FW_STATE": lambda: host_supervisor("states"),
-    }),
-    Boundary("ARM_REASON", ("codegen/dialect/tvude_arm.xml", lambda: xml_enum("ARM_REASON")), {
-        "mavparse (the generators' reading)":
-            lambda: {k.removeprefix("ARM_REASON_"): v for k, v in
-                     default_dialect().enums["ARM_REASON"].items() if "ENUM_END" not in k},
-        "firmware tvude_states.py (R_*)": lambda: firmware_states("ARM_REASON"),
-        "host pymavlink module ARM_REASON_*": lambda: host_dialect("ARM_REASON_"),
-        "host/run/supervisor.py REASON_NAMES": lambda: host_supervisor("reasons"),
-    }),
+    dialect_enum("ARM_STATE", host=lambda: host_supervisor("states")),
+    dialect_enum("ARM_REASON", host=lambda: host_supervisor("reasons")),
     Boundary("reasons of one cycle, not latched", (
         "codegen/mavlink.py CYCLE_REASONS",
         lambda: {n: xml_enum("ARM_REASON")[n] for n in CYCLE_REASONS}), {

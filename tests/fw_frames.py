@@ -12,16 +12,13 @@ from pathlib import Path
 @functools.cache
 def bus():
     """(BusDefinition, cantools Database) of the default arm at its configured rate."""
-    import cantools
-    from tvude.codegen.bus import bus_definition, write_bus
+    from helpers import written_bus
     from tvude.codegen.gains import stability_settings
     from tvude.codegen.model import load_robot
 
     robot = load_robot()
-    defn = bus_definition(robot, stability_settings(robot).rate)
-    out = Path(tempfile.mkdtemp(prefix="tvude-fw-dbc-"))
-    write_bus(defn, out)
-    return defn, cantools.database.load_file(str(out / "bus" / "tvude_bus.dbc"))
+    return written_bus(robot, stability_settings(robot).rate,
+                       Path(tempfile.mkdtemp(prefix="tvude-fw-dbc-")))
 
 
 def ids(kind: str) -> tuple[int, ...]:

@@ -72,3 +72,14 @@ TURNTABLE_URDF = """<robot name="turntable">
     <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.004" iyz="0" izz="0.004"/></inertial></link>
 </robot>
 """
+
+
+def written_bus(robot, rate: float, out: Path):
+    """The bus of `robot` at `rate` written into `out` as `tvude codegen` writes it (bus/ and
+    micropython/), and cantools' reading of its DBC: (BusDefinition, cantools Database)."""
+    import cantools
+    from tvude.codegen.bus import bus_definition, write_bus
+
+    defn = bus_definition(robot, rate)
+    write_bus(defn, out)
+    return defn, cantools.database.load_file(str(Path(out) / "bus" / "tvude_bus.dbc"))

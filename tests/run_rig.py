@@ -19,8 +19,7 @@ import numpy as np
 
 
 def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
-    import cantools
-    from tvude.codegen.bus import bus_definition, write_bus
+    from helpers import written_bus
     from tvude.codegen.model import load_robot
     from tvude.codegen.rig_protocol import DONE, SYNC, control
     from tvude.host.rig.firmware_rig import Rig
@@ -30,11 +29,9 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     robot = load_robot(*robot_args)
     bench = prepare(robot, ["free"], ["tvude"], Settings(rate=rate), Path(work) / "bench")
     _, _, _, plant_params = run_setup(bench, "free")
-    defn = bus_definition(robot, rate)
     q_log, applied = [], []
     with tempfile.TemporaryDirectory(prefix="tvude-runrig-") as tmp:
-        write_bus(defn, tmp)
-        db = cantools.database.load_file(str(Path(tmp) / "bus" / "tvude_bus.dbc"))
+        defn, db = written_bus(robot, rate, Path(tmp))
         with PlantFMU(bench.fmu, plant_params, step=1.0 / rate) as plant, \
                 Rig(defn, db, plant, fw_cmd, work=Path(work), key=key) as rig:
             plant.set_input("payload_attached", False)

@@ -3,10 +3,9 @@ torques and feedback frames out; enable, limits, timeout, STOP, faults, malforme
 
 from __future__ import annotations
 
-import cantools
 import numpy as np
 import pytest
-from tvude.codegen.bus import bus_definition, write_bus
+from helpers import written_bus
 from tvude.codegen.model import load_robot
 from tvude.host.rig.drives import (
     ENABLED,
@@ -24,11 +23,7 @@ T = 1e-3
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    arm = load_robot(None)
-    defn = bus_definition(arm, 1000.0)
-    out = tmp_path_factory.mktemp("drives")
-    write_bus(defn, out)
-    return defn, cantools.database.load_file(str(out / "bus" / "tvude_bus.dbc"))
+    return written_bus(load_robot(None), 1000.0, tmp_path_factory.mktemp("drives"))
 
 
 def _frame(db, name, **values):

@@ -17,12 +17,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cantools
 import numpy as np
 import pytest
+from helpers import written_bus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from tvude.codegen.bus import bus_definition, write_bus
+from tvude.codegen.bus import bus_definition
 from tvude.codegen.model import load_robot
 from tvude.host.rig.drives import DriveEmulator
 
@@ -34,11 +34,8 @@ ARM_IDS = sorted(f.can_id for f in bus_definition(load_robot(None), 1000.0).fram
 
 @pytest.fixture(scope="module")
 def bus(tmp_path_factory):
-    arm = load_robot(None)
-    defn = bus_definition(arm, 1000.0)
     out = tmp_path_factory.mktemp("bus")
-    write_bus(defn, out)
-    db = cantools.database.load_file(str(out / "bus" / "tvude_bus.dbc"))
+    defn, db = written_bus(load_robot(None), 1000.0, out)
     spec = importlib.util.spec_from_file_location("tvude_bus_fuzz",
                                                   out / "micropython" / "tvude_bus.py")
     codec = importlib.util.module_from_spec(spec)
@@ -50,29 +47,27 @@ def _fb_ref(db, j, data):
     return db.get_message_by_name(f"FB_J{j + 1}").decode(data, decode_choices=False)
 
 
-@BUDGET
-@given(data=st.binary(min_size=8, max_size=8), j=st.integers(0, 5))
-def test_fuzz_unpack_fb_is_cantools(bus, data, j):
-    defn, db, codec, _ = bus
-    q, qd = [0.0] * defn.n, [0.0] * defn.n
-    faults = codec.unpack_fb(data, j, q, qd)
-    ref = _fb_ref(db, j, data)
-    assert math.isfinite(q[j]) and math.isfinite(qd[j])
-    assert q[j] == pytest.approx(ref["Position"], rel=1e-12, abs=1e-15)
-    assert qd[j] == pytest.approx(ref["Velocity"], rel=1e-12, abs=1e-15)
-    assert faults == ref["Faults"] and codec.seq_of_fb(data) == ref["Seq"]
+# a feedback frame's decoder: its size, the codec's function, the two signals it writes
+# into the joint's arrays, and the codec's reader of the frame's last byte with its signal
+DECODERS = {"FB": (8, "unpack_fb", ("Position", "Velocity"), ("seq_of_fb", "Seq")),
+            "STATUS": (6, "unpack_status", ("Current", "Temperature"),
+                       ("state_of_status", "State"))}
 
 
+@pytest.mark.parametrize("kind", DECODERS)
 @BUDGET
-@given(data=st.binary(min_size=6, max_size=6), j=st.integers(0, 5))
-def test_fuzz_unpack_status_is_cantools(bus, data, j):
+@given(draw=st.data(), j=st.integers(0, 5))
+def test_fuzz_decoder_is_cantools(bus, kind, draw, j):
+    size, unpack, signals, (reader, last) = DECODERS[kind]
+    data = draw.draw(st.binary(min_size=size, max_size=size))
     defn, db, codec, _ = bus
-    cur, temp = [0.0] * defn.n, [0.0] * defn.n
-    faults = codec.unpack_status(data, j, cur, temp)
-    ref = db.get_message_by_name(f"STATUS_J{j + 1}").decode(data, decode_choices=False)
-    assert cur[j] == pytest.approx(ref["Current"], rel=1e-12, abs=1e-15)
-    assert temp[j] == pytest.approx(ref["Temperature"], rel=1e-12, abs=1e-15)
-    assert faults == ref["Faults"] and codec.state_of_status(data) == ref["State"]
+    a, b = [0.0] * defn.n, [0.0] * defn.n
+    faults = getattr(codec, unpack)(data, j, a, b)
+    ref = db.get_message_by_name(f"{kind}_J{j + 1}").decode(data, decode_choices=False)
+    assert math.isfinite(a[j]) and math.isfinite(b[j])
+    for got, signal in zip((a[j], b[j]), signals, strict=True):
+        assert got == pytest.approx(ref[signal], rel=1e-12, abs=1e-15)
+    assert faults == ref["Faults"] and getattr(codec, reader)(data) == ref[last]
 
 
 @BUDGET

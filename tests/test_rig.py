@@ -14,11 +14,11 @@ import time
 from pathlib import Path
 
 import can
-import cantools
 import numpy as np
 import pytest
 from fw_names import State
-from tvude.codegen.bus import FAULTS, bus_definition, write_bus
+from helpers import written_bus
+from tvude.codegen.bus import FAULTS, bus_definition
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import ModelError
 from tvude.codegen.firmware_modules import write_protocol_modules
@@ -63,10 +63,7 @@ def bench(arm, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def bus(arm, tmp_path_factory):
-    defn = bus_definition(arm, 1000.0)
-    out = tmp_path_factory.mktemp("dbc")
-    write_bus(defn, out)
-    return defn, cantools.database.load_file(str(out / "bus" / "tvude_bus.dbc"))
+    return written_bus(arm, 1000.0, tmp_path_factory.mktemp("dbc"))
 
 
 def stand_in(lib, *extra) -> list[str]:

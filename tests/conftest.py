@@ -88,6 +88,16 @@ def core_single(tmp_path_factory, default_arm, params):
     return out
 
 
+
+@pytest.fixture(scope="module")
+def fw_cmd():
+    """The unix firmware's command line (built once for the run: fw_fixtures), or a skip that
+    names what is missing."""
+    from fw_fixtures import firmware, skip_unless
+
+    skip_unless("unix")
+    return [str(firmware("unix") / "micropython"), "-m", "main"]
+
 # CI runs are reproducible: hypothesis explores a fixed sequence there, fresh ones locally.
 from hypothesis import settings as _hyp_settings  # noqa: E402
 

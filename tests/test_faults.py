@@ -24,19 +24,12 @@ import json
 
 import numpy as np
 import pytest
-from fw_fixtures import firmware, skip_unless
 from fw_names import Reason, State
 from tvude.host.sim.bench import Settings, prepare
 from tvude.host.study.fault_catalogue import SCENARIO, catalogue
 from tvude.host.study.fault_matrix import fault_cycle, run_cell
 
 CONTROLLER = "tvude"
-
-
-@pytest.fixture(scope="module")
-def fw_cmd():
-    skip_unless("unix")
-    return [str(firmware("unix") / "micropython"), "-m", "main"]
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pymavlink", reason="pymavlink not installed")
-from fw_fixtures import firmware, skip_unless  # noqa: E402
+from fw_fixtures import skip_unless  # noqa: E402
 from fw_names import Reason, State  # noqa: E402
 from run_rig import PACE, FreeRig  # noqa: E402
 
@@ -25,12 +25,6 @@ LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
 COLLISION_BOUND = 0.030    # s from the wrench's first cycle to the trip
 SETPOINT_CYCLES = 5        # the firmware's setpoint watchdog at 1 kHz (codegen/watchdog.py)
 MOVE_CYCLES = 4000         # the line task: 3 s of line and 1 s of hold at 1 kHz
-
-
-@pytest.fixture(scope="module")
-def fw_cmd():
-    skip_unless("unix")
-    return [str(firmware("unix") / "micropython"), "-m", "main"]
 
 
 @pytest.fixture

@@ -27,7 +27,7 @@ import functools
 import numpy as np
 import pytest
 import tvude.host.sim.bench as ex
-from fw_fixtures import firmware, robot_and_params, skip_unless
+from fw_fixtures import robot_and_params
 from fw_names import Reason, State
 from tvude.codegen.bus import bus_definition
 from tvude.host.report.metrics import metrics
@@ -37,12 +37,6 @@ from tvude.host.study.experiments import run_experiment
 
 SCENARIOS = ("free", "transient")
 CONTROLLERS = ("tvude", "pd")
-
-
-@pytest.fixture(scope="module")
-def fw_cmd():
-    skip_unless("unix")
-    return [str(firmware("unix") / "micropython"), "-m", "main"]
 
 
 @pytest.fixture(scope="module")

@@ -4,16 +4,11 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
 import tempfile
-from pathlib import Path
 
 import pytest
 from helpers import PANDA, UR5, example_robot
 from tvude.codegen.model import Robot, load_robot
-
-# the oracles the tests share with the benchmarks, and the Cortex-M7 harness, live in tools/
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 
 def pytest_configure(config):

@@ -33,6 +33,8 @@ from pathlib import Path
 from tvude.firmware.build import TELEMETRY_DECIMATION
 
 ROOT = Path(__file__).resolve().parents[1]
+# the rig's test library (tests/fw_frames.py, fw_qemu.py, fw_rig_driver.py): the feedback
+# frames, the signed setpoints and the QEMU runner the firmware tests drive the image with
 sys.path.insert(0, str(ROOT / "tests"))
 CLOCK_HZ = 600e6
 IPC = 1.0          # assumed instructions per clock on the M7 (dual issue would give up to 2)

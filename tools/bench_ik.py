@@ -29,7 +29,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from oracles import PinFK, line_metrics
+
+# the Pinocchio FK and the line geometry are the tests' oracles (tests/oracles.py): the
+# benchmark scores both IKs' paths with the same independent reading the tests use
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from oracles import PinFK, line_metrics  # noqa: E402
 
 ERD = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots"
 ROBOTS = {  # name: (URDF or None for the default arm, load options, start q, line offset)

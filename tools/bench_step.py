@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE))   # m7_count.py, beside this file
 
 
 def chain_text(robot) -> str:
@@ -106,11 +106,10 @@ def main(argv=None) -> int:
             runs[c] = statistics.median(rows[:, 0]), statistics.median(rows[:, 1])
             per_rep[c] = rows[:, 0] / rows[:, 1]  # each rep times both sides back to back
         m7 = None
-        from m7 import harness
+        # tools/m7_count.py, with the tests' Cortex-M7 harness (tests/m7/) it imports
+        from m7_count import harness, measure
 
         if harness.available() is None:
-            from m7_count import measure
-
             m7 = measure(cores[SHIPPED], work / "m7")
     ours, peer = runs[SHIPPED]
     print(f"{robot.name}, {robot.n} joints; median of {args.reps} runs of 20 000 steps")

@@ -16,7 +16,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the Cortex-M7 harness (QEMU, start-up, linker script) is the tests' (tests/m7/, used by
+# tests/test_m7.py): this tool counts with the same build the tests check bit for bit
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from m7 import harness  # noqa: E402
 from tvude.codegen.names import Mode  # noqa: E402
 

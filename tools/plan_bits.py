@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+# tests/helpers.py: the example arms (UR5, Panda) the tests load, so the plans are the same arms
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 PLAN_FIELDS = ("t", "q_des", "qd_des", "qdd_des", "status", "err", "sigma", "segment")

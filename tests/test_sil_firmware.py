@@ -12,9 +12,10 @@ quantisation on the rig's bus (position 1 µrad, velocity 0.5 mrad/s, torque 1 m
 0.289/0.311/1.278). Why the spread: under stiction the transient is not continuous in its
 inputs — a joint that comes to rest sticks where it happens to stop, and its holding torque
 follows (the wrist: a plan moved by 1e-9 rad, far below any encoder, flips the torque RMS by
-3 %, tools/sil_transient_probe.py). The rig cannot be held closer to the co-simulation than
-the co-simulation is to itself under a change of the size the rig's quantisation makes; where
-the run is continuous the spread is ≈ 0 and the margin is the stated one.
+3 %, measured with the same constant added to the plan on both sides). The rig cannot be held
+closer to the co-simulation than the co-simulation is to itself under a change of the size the
+rig's quantisation makes; where the run is continuous the spread is ≈ 0 and the margin is the
+stated one.
 UDE: the firmware is built with TvUDE's gains (κ = κ_min); `run_sil` sets UDE's κ = κ_max
 (the co-simulation's fair comparison, `Bench.params_for`) through PARAM_SET before arming, so
 the rig's UDE is compared with the co-simulation's default UDE.

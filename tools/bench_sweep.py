@@ -10,7 +10,9 @@ shared machine the load average (printed) says how far the wall times can be tru
                                 [--json FILE]
 
 `--serial-samples` < samples times the serial run on the first N samples only and
-extrapolates its steady per-sample time (said so in the output).
+extrapolates its steady per-sample time (said so in the output). `--json FILE` writes
+`ratio` (the cluster's time over one process's: lower is better; 1 / `speedup`), `peer`, and
+both totals (`cluster.total_s`, `serial.total_s`) with the rest.
 """
 
 from __future__ import annotations
@@ -58,7 +60,10 @@ def main(argv=None) -> int:
     cluster = run_sweep(study, samples, workers=args.workers)
     same = (to_table(_sorted(serial_rows, study)).equals(to_table(cluster.rows))
             if n_serial == args.samples else None)
-    out = {"scenario": args.scenario, "samples": args.samples, "controllers": 3,
+    out = {"ratio": cluster.seconds / serial_total,
+           "peer": "the same samples serially in one process (tvude.host.study.sweep."
+                   "evaluate_chunk, its build included)",
+           "scenario": args.scenario, "samples": args.samples, "controllers": 3,
            "workers": cluster.workers, "cpus": os.cpu_count(),
            "load_average": [load_before, os.getloadavg()[0]],  # a shared machine's, 1 min
            "serial": {"build_s": build, "per_sample_s": serial_steady,
@@ -68,7 +73,17 @@ def main(argv=None) -> int:
            "cluster": {"total_s": cluster.seconds, "per_sample_s": cluster.seconds
                        / args.samples},
            "speedup": serial_total / cluster.seconds, "tables_identical": same}
-    print(json.dumps(out, indent=2))
+    print(f"{args.scenario}, {args.samples} samples of 3 controllers; load average "
+          f"{load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'':<44}{'total s':>9}{'s/sample':>10}")
+    print(f"{'tvude sweep: LocalCluster of ' + str(cluster.workers):<44}"
+          f"{cluster.seconds:>9.2f}{cluster.seconds / args.samples:>10.3f}")
+    serial_label = "peer: one process" + (
+        f" ({n_serial} timed, extrapolated)" if n_serial < args.samples else "")
+    print(f"{serial_label:<44}{serial_total:>9.2f}{serial_steady:>10.3f}  "
+          f"(build {build:.1f} s)")
+    print(f"ratio {out['ratio']:.3f} (cluster / one process; speed-up {out['speedup']:.2f}x); "
+          f"tables identical: {same}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)

@@ -14,6 +14,10 @@ Writes docs/study.md, docs/study_stability.png and docs/study_transient.png:
   6. φ = |s| or s
 
     python tools/study.py [--out docs]
+    python tools/study.py --quick --out DIR    # 1 kHz with a step of delay, 3 seeds only
+
+`--quick` runs every section at one rate and delay with three noise seeds (the shortest
+whole run of the tool, for its test); it never writes into docs/.
 """
 
 from __future__ import annotations
@@ -37,6 +41,9 @@ from tvude.host.study.seeds import STANDARD_ERRORS, chatter_over_seeds
 PAPER_JOINTS = ("shoulder_pitch", "elbow_pitch", "wrist_pitch")
 RATES = (250, 500, 1000, 2000)
 DELAYS = (0, 1, 2)
+QUICK = {"rates": (1000,), "delays": (1,), "seeds": range(1, 4)}   # --quick
+# the settings of section 3's comparison (those of the matrix that were run)
+COMPARED = ((250, 1), (500, 1), (1000, 0), (1000, 1), (1000, 2), (2000, 1))
 # the paper's gains read as motor-side values (×50): κ, κ_max = 3κ, K_d (DESIGN §3)
 PAPER_X50 = {"kappa": [30.0, 30.0, 30.0, 20.0, 20.0, 20.0],
              "kappa_max": [90.0, 90.0, 90.0, 60.0, 60.0, 60.0], "kd": [25.0] * 6}
@@ -51,7 +58,7 @@ def _row(m, sc, c, key, scale=1e3):
             else scale * m["scenarios"][sc][c]["joints"][j][key] for j in PAPER_JOINTS]
 
 
-def stability_section(robot, out: Path) -> list[str]:
+def stability_section(robot, out: Path, rates_shown=RATES, delays=DELAYS) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,7 +80,7 @@ def stability_section(robot, out: Path) -> list[str]:
              "(`tests/test_stability.py`). The gains may use `margin` = 0.5 of it.", "",
              "| rate (Hz) | delay | γ_c PD+FF | γ_c UDE/TvUDE | paper ×50: γ/γ_c PD (K_d) | "
              "UDE (κ) | TvUDE (κ_max) |", "|---|---|---|---|---|---|---|"]
-    for d, style in zip(DELAYS, ("-", "--", ":"), strict=True):
+    for d, style in zip(delays, ("-", "--", ":"), strict=False):
         share = {"pd": [], "ude": [], "tvude": []}
         for rate in rates:
             s = StabilitySettings(rate=float(rate), delay=d)
@@ -82,7 +89,7 @@ def stability_section(robot, out: Path) -> list[str]:
             share["pd"].append(by["kd"].gamma / by["kd"].gamma_c)
             share["ude"].append(by["kappa"].gamma / by["kappa"].gamma_c)
             share["tvude"].append(by["kappa_max"].gamma / by["kappa_max"].gamma_c)
-            if rate in RATES:
+            if rate in rates_shown:
                 lines.append(f"| {rate} | {d} | {by['kd'].gamma_c:.3f} | "
                              f"{by['kappa'].gamma_c:.3f} | {share['pd'][-1]:.2f} | "
                              f"{share['ude'][-1]:.2f} | {share['tvude'][-1]:.2f} |")
@@ -116,7 +123,7 @@ def stability_section(robot, out: Path) -> list[str]:
     return lines
 
 
-def matrix_section(robot, work: Path) -> tuple[list[str], dict]:
+def matrix_section(robot, work: Path, rates=RATES, delays=DELAYS) -> tuple[list[str], dict]:
     lines = ["", "## 2. Every rate and delay, with the derived gains", "",
              "RMS tracking error (mrad, joints 2 / 3 / 5); transient: peak error and recovery "
              "into 1 mrad (s; — never within the run); chatter: the largest RMS of "
@@ -126,8 +133,8 @@ def matrix_section(robot, work: Path) -> tuple[list[str], dict]:
              "| payload TvUDE | release peak UDE | TvUDE | recovery UDE | TvUDE | chatter |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     results = {}
-    for rate in RATES:
-        for d in DELAYS:
+    for rate in rates:
+        for d in delays:
             print(f"  matrix {rate} Hz, delay {d}", file=sys.stderr)
             exp = run_experiment(robot, ["free", "static", "transient"],
                                  ["pd", "ude", "tvude"], Settings(rate=rate, delay_steps=d),
@@ -154,7 +161,7 @@ def comparison_section(robot, work: Path, fair: dict) -> list[str]:
              "| rate | delay | UDE at κ_min: peak | recovery | UDE at κ_max: peak | recovery | "
              "TvUDE: peak | recovery | chatter UDE κ_max | chatter TvUDE |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for rate, d in ((250, 1), (500, 1), (1000, 0), (1000, 1), (1000, 2), (2000, 1)):
+    for rate, d in (c for c in COMPARED if c in fair):
         paper = metrics(run_experiment(robot, ["transient"], ["ude"],
                                        Settings(rate=rate, delay_steps=d, ude_gain="kappa"),
                                        work))
@@ -177,31 +184,31 @@ def comparison_section(robot, work: Path, fair: dict) -> list[str]:
     return lines
 
 
-def seeds_section(robot, work: Path) -> list[str]:
+def seeds_section(robot, work: Path, rates=RATES, delays=DELAYS, seeds=SEEDS) -> list[str]:
     """TvUDE's free-motion chatter against UDE at κ_max over noise seeds (host/study/seeds.py)."""
     paper_idx = [robot.joint_names.index(j) for j in PAPER_JOINTS]
 
     lines = ["", "### Chatter over the sensor noise's seeds", "",
              f"The same comparison of chatter (free motion, summed over joints 2, 3, 5) at "
-             f"every rate and delay over {len(SEEDS)} seeds of the plant's sensor noise "
-             f"(seeds {SEEDS[0]}–{SEEDS[-1]}; the same gains and plan, only the noise "
+             f"every rate and delay over {len(seeds)} seeds of the plant's sensor noise "
+             f"(seeds {seeds[0]}–{seeds[-1]}; the same gains and plan, only the noise "
              f"changes): the paired difference (TvUDE − UDE)/UDE per seed, its mean ± one "
              f"standard error, its range, and in how many seeds TvUDE's is lower. "
              f"`test_adaptation_lies_between_the_constant_gains` asserts the mean below zero "
              f"by {STANDARD_ERRORS:g} standard errors (host/study/seeds.py).", "",
              "| rate | delay | UDE κ_max (N·m, mean) | TvUDE (N·m, mean) | (TvUDE − UDE)/UDE "
              "| range | TvUDE lower | holds |", "|---|---|---|---|---|---|---|---|"]
-    for rate in RATES:
-        for d in DELAYS:
+    for rate in rates:
+        for d in delays:
             print(f"  seeds {rate} Hz, delay {d}", file=sys.stderr)
             bench = prepare(robot, ["free"], ["ude", "tvude"],
                             Settings(rate=rate, delay_steps=d), work)
-            p = chatter_over_seeds(bench, paper_idx, SEEDS)
+            p = chatter_over_seeds(bench, paper_idx, seeds)
             lines.append(
                 f"| {rate} | {d} | {p.b.mean():.4f} | {p.a.mean():.4f} | "
                 f"{100 * p.mean:+.2f} % ± {100 * p.standard_error:.2f} % | "
                 f"{100 * p.diff.min():+.2f} … {100 * p.diff.max():+.2f} % | "
-                f"{p.wins} of {len(SEEDS)} | {'yes' if p.holds else '**no**'} |")
+                f"{p.wins} of {len(seeds)} | {'yes' if p.holds else '**no**'} |")
     lines += ["", "One seed decides nothing at 250 Hz with a delay: there TvUDE's gain sits near "
               "the cap and the difference, below 1 %, is a fraction of its spread from seed to "
               "seed (about 2 %); seed 1 alone gave TvUDE 2.9 % below UDE at 250 Hz with a step "
@@ -275,9 +282,19 @@ def transient_figure(robot, path: Path, work: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "docs"))
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    ap.add_argument("--out", default=str(docs))
+    ap.add_argument("--quick", action="store_true",
+                    help="one rate and delay (1 kHz, one step), 3 seeds; not into docs/")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.quick and out.resolve() == docs:
+        print("study: --quick writes a partial study; give --out another folder than docs/",
+              file=sys.stderr)
+        return 2
+    grid = QUICK if args.quick else {"rates": RATES, "delays": DELAYS, "seeds": SEEDS}
+    rd = {"rates": grid["rates"], "delays": grid["delays"]}
+    out.mkdir(parents=True, exist_ok=True)
     robot = load_robot()
     md = ["# Study: the sampled loop's limit and the choices the paper leaves open", "",
           "Generated by `python tools/study.py`: co-simulation of the default arm (generated "
@@ -286,16 +303,18 @@ def main(argv=None) -> int:
           "sensor noise is drawn by a ziggurat (fmu/templates/plant_model.c), no longer by "
           "Box–Muller: the same normal law, another realisation for each seed, so every "
           "number below that the noise touches changed with it (at the noise's level).", ""]
+    if args.quick:
+        md += ["**`--quick`: 1 kHz with one step of delay and 3 noise seeds only.**", ""]
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         print("1/4 stability limit", file=sys.stderr)
-        md += stability_section(robot, out)
+        md += stability_section(robot, out, grid["rates"], grid["delays"])
         print("2/4 rate × delay", file=sys.stderr)
-        lines, fair = matrix_section(robot, work / "m")
+        lines, fair = matrix_section(robot, work / "m", **rd)
         md += lines
         print("3/4 comparisons", file=sys.stderr)
         md += comparison_section(robot, work / "c", fair)
-        md += seeds_section(robot, work / "s")
+        md += seeds_section(robot, work / "s", **rd, seeds=grid["seeds"])
         print("4/4 variants", file=sys.stderr)
         md += variants_section(robot, work)
         transient_figure(robot, out / "study_transient.png", work)

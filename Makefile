@@ -1,9 +1,10 @@
 # Two commands: `make demo` and `make test`. Each sets up .venv on first use.
+# `make check`: ruff and the fast tier of the tests (the slow ones: tests/conftest.py's SLOW).
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test lint bench mutants clean
+.PHONY: demo test check lint bench mutants clean
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python 3.11+ needed"' \
@@ -28,6 +29,11 @@ demo: $(VENV)/.demo
 TEST_WORKERS ?= 2
 test: $(VENV)/.test
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+
+# the fast tier: every test not marked slow (tests/conftest.py), and ruff
+check: $(VENV)/.test
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not slow"
 
 lint: $(VENV)/.test
 	$(BIN)/ruff check .

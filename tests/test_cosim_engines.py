@@ -95,28 +95,28 @@ def test_events_wrench_payload_same_step_and_never_due(benches):
     assert not np.array_equal(quiet.signals["d"][k + 1], fast.signals["d"][k + 1])
 
 
-def test_a_refused_event_fails_both_alike(benches):
-    bench = benches[(1000, 1)]
-    events = [Event(0.2, "seed", 7)]  # a parameter: the FMU refuses it after initialisation
+def _refusals(bench, events, error) -> list[str]:
+    """Each engine's message when the plant refuses `events` (a fresh plant each), raising
+    `error`."""
     messages = []
     for engine in cosim.ENGINES:
         sp, plant = _plant(bench)
-        with plant, pytest.raises(PlantError) as err:
+        with plant, pytest.raises(error) as err:
             simulate(bench.lib, plant, "pd", sp, bench.params.vector, events, engine=engine)
         messages.append(str(err.value))
+    return messages
+
+
+def test_a_refused_event_fails_both_alike(benches):
+    # a parameter: the FMU refuses it after initialisation
+    messages = _refusals(benches[(1000, 1)], [Event(0.2, "seed", 7)], PlantError)
     assert messages[0] == messages[1]
     assert "seed" in messages[0]
 
 
 def test_a_refused_step_fails_both_alike(benches):
-    bench = benches[(1000, 1)]
-    events = [Event(0.25, "wrench_fx", 1e300)]  # the state overflows within the step
-    messages = []
-    for engine in cosim.ENGINES:
-        sp, plant = _plant(bench)
-        with plant, pytest.raises(ModelError) as err:
-            simulate(bench.lib, plant, "pd", sp, bench.params.vector, events, engine=engine)
-        messages.append(str(err.value))
+    # the state overflows within the step
+    messages = _refusals(benches[(1000, 1)], [Event(0.25, "wrench_fx", 1e300)], ModelError)
     assert messages[0] == messages[1]
     assert messages[0].startswith("t = 0.25 s: the plant refused the step: the state became")
 

@@ -194,7 +194,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=500)
     args = ap.parse_args(argv)
     from fw_frames import bus
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import TvudeError
     from tvude.codegen.gains import controller_gains, stability_settings
     from tvude.codegen.model import load_robot
     from tvude.firmware.build import build_firmware
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
             try:
                 build_firmware(robot, params, "qemu", out, bus=defn, gain_form=stab.gain_form,
                                telemetry_decimation=decimation)
-            except ModelError as exc:
+            except TvudeError as exc:
                 print(f"bench_firmware: {exc}", file=sys.stderr)
                 return 2
             results[decimation] = measure(out / "firmware.elf", robot.n, args.cycles,

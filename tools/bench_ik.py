@@ -386,14 +386,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="one repetition, fewer QPs")
     args = ap.parse_args(argv)
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import TvudeError
 
     try:
         robot, q0, delta = load(args.robot)
         res = compare_with_pink(robot, q0, delta, args.rate, args.reps, args.quick)
         solv = bench_solvers(robot, q0, delta, args.rate, args.quick)
         smooth = smoothness(args.rate)
-    except ModelError as exc:
+    except TvudeError as exc:
         print(f"bench_ik: {exc}", file=sys.stderr)
         return 2
     ratio = res["ours_us"] / res["pink_us"]

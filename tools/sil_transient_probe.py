@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import numpy as np
     import tvude.host.sim.bench as ex
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import TvudeError
     from tvude.codegen.model import load_robot
     from tvude.host.report.metrics import metrics
     from tvude.host.rig.firmware_rig import firmware_command, run_sil
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                                   work / name, **kw)
                 for name, kw in (("cosim", {}), ("sil", {"runner": functools.partial(
                     run_sil, firmware_cmd=cmd)}))]
-    except ModelError as exc:
+    except TvudeError as exc:
         print(f"sil_transient_probe: {exc}", file=sys.stderr)
         return 2
     a_all, b_all = (metrics(r)["scenarios"][args.scenario][args.controller]["joints"]

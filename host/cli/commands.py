@@ -1,7 +1,8 @@
 """The `tvude` command: the one place that knows every folder of the project.
 
 Errors in what the user gave (a URDF, a config, an option) print one line and exit with
-status 2; nothing half-written is left behind.
+status 2, and so does every other kind of TvudeError (the link, the rig, the firmware, an
+output, the toolchain: codegen/errors.py); nothing half-written is left behind.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, TvudeError
 from tvude.codegen.names import CONTROLLERS, CORIOLIS, PRECISIONS, REPORT_ORDER
 
 
@@ -545,7 +546,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ModelError as exc:
+    except TvudeError as exc:
         print(f"tvude: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import ModelError
+from .errors import OutputError
 
 
 @contextmanager
@@ -18,13 +18,13 @@ def atomic_folder(out_dir: str | Path) -> Iterator[Path]:
     block ends normally and removed when it raises. `out_dir` must not exist, or be empty."""
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ModelError(f"{out}: exists and is not an empty folder")
+        raise OutputError(f"{out}: exists and is not an empty folder")
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
     except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+        raise OutputError(f"{out}: cannot write here: {exc.strerror or exc}") from None
     try:
         yield tmp
         if out.exists():
@@ -45,7 +45,7 @@ def atomic_file(out_file: str | Path) -> Iterator[Path]:
         parent.mkdir(parents=True, exist_ok=True)
         fd, name = tempfile.mkstemp(prefix=f".{out.name}.", dir=parent)
     except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+        raise OutputError(f"{out}: cannot write here: {exc.strerror or exc}") from None
     os.close(fd)
     tmp = Path(name)
     try:

@@ -22,7 +22,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import ModelError
+from .errors import ModelError, OutputError
 
 # every host build: C99, warnings as errors, no fused multiply-add (the same bits as the M7)
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off")
@@ -88,8 +88,8 @@ def build_shared(files: dict[str, str | bytes], sources: Sequence[str], kind: st
         folder.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.", dir=folder))
     except OSError as exc:
-        raise ModelError(f"{folder}: cannot write the build of {what} here: "
-                         f"{exc.strerror or exc}") from None
+        raise OutputError(f"{folder}: cannot write the build of {what} here: "
+                          f"{exc.strerror or exc}") from None
     try:
         compile_files(files, sources, tmp / lib.name, flags, what)
         for name, text in files.items():  # the sources stay beside the library

@@ -25,7 +25,7 @@ import numpy as np
 from tvude.codegen import __version__
 from tvude.codegen.chain import model_hash
 from tvude.codegen.emit import c_literal, c_preamble, emit_c_function, program
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, OutputError
 from tvude.codegen.model import Robot
 from tvude.codegen.schedule import schedule
 from tvude.codegen.spec import KINDS
@@ -230,9 +230,9 @@ def build_fmu(robot: Robot, out: str | Path, values: dict | None = None) -> Path
     values = plant_values(robot) if values is None else values
     out = Path(out)
     if out.is_dir():
-        raise ModelError(f"{out}: is a folder; give the FMU's file name")
+        raise OutputError(f"{out}: is a folder; give the FMU's file name")
     if out.suffix != ".fmu":
-        raise ModelError(f"{out}: the FMU's file name must end in .fmu")
+        raise OutputError(f"{out}: the FMU's file name must end in .fmu")
     find_compiler("the plant binary")
     vars_ = variables(robot, values)
     digest = model_hash(robot.chain)
@@ -267,5 +267,5 @@ def build_fmu(robot: Robot, out: str | Path, values: dict | None = None) -> Path
                     zf.writestr(info, entries[name])
             os.replace(part, out)
         except OSError as exc:
-            raise ModelError(f"{out}: cannot write: {exc.strerror or exc}") from None
+            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
     return out

@@ -11,7 +11,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from tvude.codegen.errors import ModelError, TvudeError
+from tvude.codegen.errors import ModelError, OutputError, TvudeError
 from tvude.codegen.names import CONTROLLERS, CORIOLIS, PRECISIONS, REPORT_ORDER
 
 
@@ -156,7 +156,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+        raise OutputError(f"{out}: cannot write here: {exc.strerror or exc}") from None
     exp = run_experiment(robot, scenarios, controllers, settings, out / "build", Progress(),
                          announce=lambda line: print(line, file=sys.stderr), runner=runner)
     for m in exp.ik_messages:
@@ -204,7 +204,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ModelError(f"{out}: cannot write here: {exc.strerror or exc}") from None
+        raise OutputError(f"{out}: cannot write here: {exc.strerror or exc}") from None
     if args.workers is not None and args.workers < 1:
         raise ModelError(f"--workers {args.workers}: must be at least 1")
     print(f"tvude sweep: {args.scenario}, {len(samples)} samples ({args.design}, seed "

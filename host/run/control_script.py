@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, OutputError
 from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
@@ -172,7 +172,7 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise ModelError(f"--out {out}: cannot write here: {exc.strerror or exc}") from None
+            raise OutputError(f"--out {out}: cannot write here: {exc.strerror or exc}") from None
         tlog[0] = Tlog(out / "run.tlog")
         stack.callback(tlog[0].close)
         for raw, t in frames:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, OutputError
 from tvude.codegen.mavlink import FIRMWARE_COMPID, FIRMWARE_SYSID
 from tvude.codegen.names import Mode
 
@@ -80,9 +80,9 @@ def new_key(path: str | Path) -> Path:
     try:
         fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:
-        raise ModelError(f"key file {p} exists: remove it first to rotate the key") from None
+        raise OutputError(f"key file {p} exists: remove it first to rotate the key") from None
     except OSError as exc:
-        raise ModelError(f"key file {p}: {exc.strerror or exc}") from None
+        raise OutputError(f"key file {p}: {exc.strerror or exc}") from None
     with os.fdopen(fd, "w") as f:
         f.write(secrets.token_hex(32) + "\n")
     return p

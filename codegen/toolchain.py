@@ -22,7 +22,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import ModelError, OutputError
+from .errors import OutputError, ToolchainError
 
 # every host build: C99, warnings as errors, no fused multiply-add (the same bits as the M7)
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off")
@@ -36,7 +36,7 @@ def find_compiler(what: str) -> str:
     """The host C compiler (gcc, else cc); a one-line error naming what needed it."""
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
-        raise ModelError(f"no C compiler (gcc) found to build {what}")
+        raise ToolchainError(f"no C compiler (gcc) found to build {what}")
     return gcc
 
 
@@ -71,7 +71,7 @@ def compile_files(files: dict[str, str | bytes], sources: Sequence[str], out: Pa
         proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         first = (proc.stderr.strip().splitlines() or ["(no message)"])[0]
-        raise ModelError(f"{what} does not compile: {first}")
+        raise ToolchainError(f"{what} does not compile: {first}")
 
 
 def build_shared(files: dict[str, str | bytes], sources: Sequence[str], kind: str, what: str,

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from tvude.codegen import params as prm
 from tvude.codegen.core import generate_core
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, ToolchainError
 from tvude.codegen.mavlink import write_firmware_modules
 from tvude.codegen.model import Robot
 from tvude.codegen.outputs import atomic_folder
@@ -235,8 +235,8 @@ def _build(robot, params, board, out, progress, jobs, telemetry_decimation, bus,
     tree = micropython_tree(progress)
     port_dir = tree / "ports" / port
     if board != "unix" and shutil.which("arm-none-eabi-gcc") is None:
-        raise ModelError("arm-none-eabi-gcc not found: apt-get install gcc-arm-none-eabi "
-                         "libnewlib-arm-none-eabi")
+        raise ToolchainError("arm-none-eabi-gcc not found: apt-get install gcc-arm-none-eabi "
+                             "libnewlib-arm-none-eabi")
     with atomic_folder(out) as tmp, tempfile.TemporaryDirectory() as work:
         core = Path(work) / "core"
         generate_core(robot, params, core, extra=install_usermod, footprint=False, bus=bus,

@@ -25,7 +25,7 @@ import numpy as np
 from tvude.codegen import __version__
 from tvude.codegen.chain import model_hash
 from tvude.codegen.emit import c_literal, c_preamble, emit_c_function, program
-from tvude.codegen.errors import ModelError, OutputError
+from tvude.codegen.errors import OutputError, ToolchainError
 from tvude.codegen.model import Robot
 from tvude.codegen.schedule import schedule
 from tvude.codegen.spec import KINDS
@@ -211,8 +211,8 @@ def platform_folder() -> str:
     machine = platform.machine().lower()
     if platform.system() == "Linux":
         return "linux64" if machine in ("x86_64", "amd64", "aarch64", "arm64") else "linux32"
-    raise ModelError(f"building the plant binary on {platform.system()} is not supported here "
-                     "(the FMU's sources/ build elsewhere)")
+    raise ToolchainError(f"building the plant binary on {platform.system()} is not supported here "
+                         "(the FMU's sources/ build elsewhere)")
 
 
 def fmi_headers() -> Path:

@@ -237,12 +237,12 @@ def time_boxqp_in_c(lib_dir: Path, qps, reps: int) -> dict:
     import subprocess
     import tempfile
 
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import ToolchainError
     from tvude.codegen.toolchain import find_compiler
 
     try:
         gcc = find_compiler("the box-QP timing harness")
-    except ModelError:
+    except ToolchainError:
         return {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

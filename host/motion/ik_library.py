@@ -17,7 +17,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ToolchainError
 from tvude.codegen.model import Robot
 from tvude.codegen.toolchain import HOST_FLAGS, build_shared, content_key, find_compiler, load
 
@@ -48,7 +48,7 @@ def _march() -> tuple[str, ...]:
     try:
         info = Path("/proc/cpuinfo").read_text()
         gcc = find_compiler("the IK step")
-    except (OSError, ModelError):  # no compiler: the build says so itself
+    except (OSError, ToolchainError):  # no compiler: the build says so itself
         return ()
     flags = next((set(line.partition(":")[2].split()) for line in info.splitlines()
                   if line.startswith("flags")), set())
@@ -91,7 +91,7 @@ class IKLibrary:
         assert tuple(f for f, _ in self.Ctx._fields_) == CTX_FIELDS
         self.dll.tvude_ik_ctx_size.restype = ctypes.c_uint32
         if ctypes.sizeof(self.Ctx) != self.dll.tvude_ik_ctx_size():
-            raise ModelError(f"{path}: tvude_ik_ctx layout differs from its ctypes twin")
+            raise ToolchainError(f"{path}: tvude_ik_ctx layout differs from its ctypes twin")
         self.dll.tvude_ik_init.argtypes = [_P, _P]
         self.dll.tvude_ik_init.restype = None
         self.dll.tvude_ik_step.argtypes = [_P] * 4

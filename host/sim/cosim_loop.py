@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from tvude.codegen import __version__
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, ToolchainError
 from tvude.codegen.toolchain import build_shared, load
 
 _P = ctypes.c_void_p
@@ -66,7 +66,7 @@ class CLoop:
         self.dll = load(path)
         self.dll.tvude_cosim_size.restype = ctypes.c_uint32
         if self.dll.tvude_cosim_size() != ctypes.sizeof(CosimSpec):
-            raise ModelError(f"{path}: tvude_cosim layout differs from its ctypes twin")
+            raise ToolchainError(f"{path}: tvude_cosim layout differs from its ctypes twin")
         self._run = self.dll.tvude_cosim_run
         self._run.argtypes = [_P, _I, _I, _P, _P, _P]
         self._run.restype = _I

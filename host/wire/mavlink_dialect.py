@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ToolchainError
 from tvude.codegen.mavlink import (
     DIALECT,
     HOST_COMPID,
@@ -52,7 +52,7 @@ def generate(out: Path) -> Path:
         with contextlib.redirect_stdout(io.StringIO()) as said:
             ok = mavgen.mavgen(opts, [str(xml)])
         if not ok or not (Path(tmp) / f"{MODULE}.py").is_file():
-            raise ModelError(f"mavgen failed on {DIALECT.name}: {said.getvalue()[-300:]}")
+            raise ToolchainError(f"mavgen failed on {DIALECT.name}: {said.getvalue()[-300:]}")
         os.replace(Path(tmp) / f"{MODULE}.py", target)
     return target
 

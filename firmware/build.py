@@ -30,7 +30,7 @@ from pathlib import Path
 
 from tvude.codegen import params as prm
 from tvude.codegen.core import generate_core
-from tvude.codegen.errors import ModelError, ToolchainError
+from tvude.codegen.errors import FirmwareError, ModelError, ToolchainError
 from tvude.codegen.mavlink import write_firmware_modules
 from tvude.codegen.model import Robot
 from tvude.codegen.outputs import atomic_folder
@@ -87,13 +87,13 @@ def micropython_tree(progress: Progress = _say) -> Path:
     if env:
         tree = Path(env)
         if not (tree / "py" / "mpconfig.h").is_file():
-            raise ModelError(f"MICROPYTHON_DIR={env} is not a MicroPython tree (no "
-                             f"py/mpconfig.h): {GET_TREE}")
+            raise FirmwareError(f"MICROPYTHON_DIR={env} is not a MicroPython tree (no "
+                                f"py/mpconfig.h): {GET_TREE}")
         return tree
     archives = sorted(ARCHIVES.glob("micropython-*.tar.xz"))
     if not archives:
-        raise ModelError(f"no MicroPython source tree: {GET_TREE}, or put "
-                         f"micropython-{COMMIT}.tar.xz in {ARCHIVES}")
+        raise FirmwareError(f"no MicroPython source tree: {GET_TREE}, or put "
+                            f"micropython-{COMMIT}.tar.xz in {ARCHIVES}")
     archive = archives[-1]
     home = CACHE / archive.name.removesuffix(".tar.xz")
     tree = home / "micropython"
@@ -110,7 +110,7 @@ def _unpack(archive: Path, home: Path, tree: Path, progress: Progress) -> None:
     with tarfile.open(archive) as tar:
         tar.extractall(home, filter="tar")
     if not (tree / "py" / "mpconfig.h").is_file():
-        raise ModelError(f"{archive}: no micropython/py/mpconfig.h inside")
+        raise FirmwareError(f"{archive}: no micropython/py/mpconfig.h inside")
     (home / ".unpacked").touch()
 
 
@@ -126,8 +126,8 @@ def freeze_folder(core: Path, board: str, telemetry_decimation: int | None = Non
         if src.name not in PORTABLE_ONLY:
             shutil.copyfile(src, frozen / src.name)
     if not (frozen / "tvude_bus.py").is_file():
-        raise ModelError(f"{core}/micropython/tvude_bus.py missing: the bus codec that "
-                         "`tvude codegen` writes")
+        raise FirmwareError(f"{core}/micropython/tvude_bus.py missing: the bus codec that "
+                            "`tvude codegen` writes")
     (frozen / "fw_build.py").write_text(render_build_constants(core, board,
                                                                telemetry_decimation))
     return frozen
@@ -208,7 +208,7 @@ def _make(cmd: list[str], log: Path, progress: Progress, what: str) -> None:
         tail = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
         err = next((line for line in reversed(tail) if "error" in line.lower()),
                    tail[-1] if tail else "failed")
-        raise ModelError(f"{what} failed ({log}): {err.strip()}")
+        raise FirmwareError(f"{what} failed ({log}): {err.strip()}")
 
 
 def build_firmware(robot: Robot, params: prm.ControllerParams, board: str, out: str | Path,

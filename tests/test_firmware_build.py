@@ -64,12 +64,12 @@ def test_a_bad_tree_or_board_is_one_line(tmp_path):
 
 
 def test_without_tree_or_archive_the_error_says_how_to_get_one(tmp_path, monkeypatch):
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import FirmwareError
     from tvude.firmware import build
 
     monkeypatch.delenv("MICROPYTHON_DIR", raising=False)
     monkeypatch.setattr(build, "ARCHIVES", tmp_path / "empty")
-    with pytest.raises(ModelError) as exc:
+    with pytest.raises(FirmwareError) as exc:
         build.micropython_tree()
     msg = str(exc.value)
     assert "\n" not in msg and "MICROPYTHON_DIR" in msg and "1c3c201149" in msg

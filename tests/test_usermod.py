@@ -16,12 +16,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_usermod_compiles_for_cortex_m7_and_host(tmp_path):
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import FirmwareError
     from tvude.firmware.build import micropython_tree
 
     try:
         mp = str(micropython_tree(lambda _: None))
-    except ModelError as exc:
+    except FirmwareError as exc:
         pytest.skip(f"no MicroPython source tree to compile the user C module against: {exc}")
     core = tmp_path / "core"
     gen = subprocess.run([sys.executable, "-m", "tvude.host.cli", "codegen", "--out", str(core)],

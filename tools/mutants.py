@@ -428,12 +428,12 @@ def scratch_env(scratch: Path) -> dict[str, str]:
 
 def _micropython_tree() -> Path | None:
     """This checkout's MicroPython tree (unpacked on first use), or None without one."""
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import FirmwareError
     from tvude.firmware.build import micropython_tree
 
     try:
         return micropython_tree(lambda _msg: None)
-    except ModelError:
+    except FirmwareError:
         return None
 
 

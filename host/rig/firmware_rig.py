@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import FirmwareError, ModelError
 from tvude.codegen.names import Mode
 from tvude.host.sim.cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from tvude.host.wire.link import ArmLink, ArmState
@@ -320,8 +320,8 @@ class Rig:
             now = self.link.params.get(pid)
             if now is None or np.float32(now) != np.float32(value):
                 why = "; ".join(t for _, t in self.link.statustexts[-3:]) or "no echo"
-                raise ModelError(f"the firmware did not take {pid} = {value:g} (it has "
-                                 f"{now}): {why}")
+                raise FirmwareError(f"the firmware did not take {pid} = {value:g} (it has "
+                                    f"{now}): {why}")
 
     # -- a whole run -------------------------------------------------------------------------
     def run(self, controller: str, setpoints: Setpoints, events: list[Event] | None = None,
@@ -362,8 +362,8 @@ class Rig:
             if not armed:
                 # MODE and ARM until the firmware says it is armed: it may want feedback first
                 if k >= ARM_CYCLES:
-                    raise ModelError(f"the firmware did not arm within {ARM_CYCLES} cycles "
-                                     f"(state {state[k - 1]}, reason {reason:#x})")
+                    raise FirmwareError(f"the firmware did not arm within {ARM_CYCLES} cycles "
+                                        f"(state {state[k - 1]}, reason {reason:#x})")
                 self.command("controller", Mode[controller.upper()])
                 self.command("arm")
             tm = self.step(plant.time, setpoints.q[k], setpoints.qd[k], setpoints.qdd[k],
@@ -412,8 +412,8 @@ def firmware_command(spec: str | Sequence[str]) -> list[str]:
     if not cmd:
         raise ModelError("--via sil: no firmware command given")
     if shutil.which(cmd[0]) is None and not Path(cmd[0]).is_file():
-        raise ModelError(f"--via sil: the firmware interpreter '{cmd[0]}' is not found (build "
-                         "it with `tvude firmware build --board unix`)")
+        raise FirmwareError(f"--via sil: the firmware interpreter '{cmd[0]}' is not found (build "
+                            "it with `tvude firmware build --board unix`)")
     return cmd
 
 

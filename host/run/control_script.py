@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError, OutputError
+from tvude.codegen.errors import FirmwareError, ModelError, OutputError
 from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
@@ -332,11 +332,11 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
         accepted = link.mav.MAV_RESULT_ACCEPTED
         result = _command(link, "controller", opts.controller)
         if result != accepted:
-            raise ModelError(f"the firmware refused controller {opts.controller} "
-                             f"(MAV_RESULT {result})")
+            raise FirmwareError(f"the firmware refused controller {opts.controller} "
+                                f"(MAV_RESULT {result})")
         result = _command(link, "arm", 1)
         if result != accepted:
-            raise ModelError(f"the firmware refused to arm (MAV_RESULT {result})")
+            raise FirmwareError(f"the firmware refused to arm (MAV_RESULT {result})")
         armed_by = clock() + ARM_TIMEOUT
         done_at = None
         acted = False
@@ -388,7 +388,7 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
                            f"{sv.FW_STATE_NAMES.get(states[-1].state, '?')})", now,
                            states[-1].cycle)
             if sup.state == sv.ARMING and now > armed_by:
-                raise ModelError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
+                raise FirmwareError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
             if sup.trip is not None and not acted:
                 acted, trip = True, sup.trip
                 status = "lost" if trip.watch == "link" else "stopped"

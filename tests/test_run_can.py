@@ -106,12 +106,12 @@ def test_a_poll_stops_at_its_budget_and_the_next_goes_on(default_arm):
 
 
 def test_a_bad_can_spec_is_one_line():
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import LinkError, ModelError
     from tvude.host.wire.can_watch import open_bus
 
     with pytest.raises(ModelError, match="expected INTERFACE:CHANNEL"):
         open_bus("can0")
-    with pytest.raises(ModelError, match="cannot open the bus"):
+    with pytest.raises(LinkError, match="cannot open the bus"):
         open_bus("nosuchinterface:x")
 
 

@@ -54,7 +54,7 @@ def test_link_timeout_is_the_stated_one(default_arm, tmp_path, key):
     """In-process, the interpreter's start-up (the dialect module's import) left out: the
     error comes after the stated timeout and not much later."""
     from pymavlink import mavutil
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import LinkError
     from tvude.host.run.control_script import RunOptions, execute
     from tvude.host.run.tasks import parse_task
     from tvude.host.wire.mavlink_dialect import dialect
@@ -65,7 +65,7 @@ def test_link_timeout_is_the_stated_one(default_arm, tmp_path, key):
     opts = RunOptions(link=f"udp:127.0.0.1:{_silent_port()}", timeout=1.0, key=key,
                       out=tmp_path / "out")
     start = time.monotonic()
-    with pytest.raises(ModelError, match="no HEARTBEAT from the firmware within 1 s"):
+    with pytest.raises(LinkError, match="no HEARTBEAT from the firmware within 1 s"):
         execute(default_arm, opts)
     took = time.monotonic() - start
     print(f"link timeout 1 s: the error after {took:.2f} s")

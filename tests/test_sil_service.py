@@ -257,11 +257,11 @@ def test_a_key_file_of_the_wrong_length_is_one_line(tmp_path, capsys):
 
 
 def test_an_address_that_does_not_answer_is_a_clear_error_after_the_timeout():
-    from tvude.codegen.errors import ModelError
+    from tvude.codegen.errors import LinkError
 
     port = free_port()          # nobody listens there
     with ArmLink(f"udp:127.0.0.1:{port}", N, key=os.urandom(32), timeout=1.0) as link, \
-            pytest.raises(ModelError) as err:
+            pytest.raises(LinkError) as err:
         link.open()             # the transport (pymavlink's import: seconds, loaded) untimed:
         t0 = time.monotonic()   # the wait for the HEARTBEAT is what the timeout bounds
         try:

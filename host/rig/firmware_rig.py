@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import FirmwareError, ModelError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError
 from tvude.codegen.names import Mode
 from tvude.host.sim.cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from tvude.host.wire.link import ArmLink, ArmState
@@ -273,7 +273,7 @@ class Rig:
         self._exchange(k, t, q_meas, qd_meas)
         try:
             state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
-        except ModelError:
+        except LinkError:
             raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
         self.cycle += 1
         return state

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import FirmwareError, ModelError, OutputError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError, OutputError
 from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
@@ -281,10 +281,10 @@ def _first_state(link, address: str):
             if steps:
                 return seen[-1], min(steps)
     if seen:
-        raise ModelError(f"link {address}: one joint state but no second within "
-                         f"{FIRST_STATE_TIMEOUT:g} s")
-    raise ModelError(f"link {address}: HEARTBEAT but no joint state within "
-                     f"{FIRST_STATE_TIMEOUT:g} s")
+        raise LinkError(f"link {address}: one joint state but no second within "
+                        f"{FIRST_STATE_TIMEOUT:g} s")
+    raise LinkError(f"link {address}: HEARTBEAT but no joint state within "
+                    f"{FIRST_STATE_TIMEOUT:g} s")
 
 
 def _drain(link, limit: float = 2.0) -> None:
@@ -442,7 +442,7 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
 def _safe(link, name: str, arg: float = 0) -> None:
     try:
         link.command(name, arg)
-    except (ModelError, OSError):
+    except (LinkError, OSError):
         pass   # the firmware is gone: its own watchdog holds the arm
 
 

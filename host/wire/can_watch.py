@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import LinkError, ModelError
 
 KINDS = ("fb", "status")  # the frames watched
 BUDGET = 3e-4             # s a poll may take (the run loop polls about every 1 ms)
@@ -44,7 +44,7 @@ def open_bus(spec: str, ids=()):
     try:
         return can.Bus(interface=interface, channel=channel, can_filters=filters)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
-        raise ModelError(f"--can {spec}: cannot open the bus: {exc}") from None
+        raise LinkError(f"--can {spec}: cannot open the bus: {exc}") from None
 
 
 def watched_ids(robot, rate: float, kinds=KINDS) -> list[int]:

@@ -2,7 +2,7 @@
 the PARAM protocol and the firmware's per-cycle state, signed with the key of a key file.
 
     with ArmLink("udp:127.0.0.1:14560", n=6, key=load_key(path)) as arm:
-        arm.connect()                  # the firmware's HEARTBEAT, or ModelError after timeout
+        arm.connect()                  # the firmware's HEARTBEAT, or LinkError after timeout
         arm.command("arm")             # MAV_RESULT
         arm.send_setpoint(seq, t, q, qd, qdd)
         for state in arm.poll(0.01): ...
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError, OutputError
+from tvude.codegen.errors import LinkError, ModelError, OutputError
 from tvude.codegen.mavlink import FIRMWARE_COMPID, FIRMWARE_SYSID
 from tvude.codegen.names import Mode
 
@@ -52,22 +52,22 @@ def setpoint_on_wire(values) -> np.ndarray:
 
 def load_key(path: str | Path) -> bytes:
     """The 32-byte signing key of a key file: 64 hex characters, an optional trailing newline.
-    Anything else is a one-line ModelError."""
+    Anything else is a one-line LinkError."""
     p = Path(path).expanduser()
     try:
         text = p.read_text()
     except OSError as exc:
-        raise ModelError(f"key file {p}: {exc.strerror or exc}") from None
+        raise LinkError(f"key file {p}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
-        raise ModelError(f"key file {p}: not text (64 hex characters expected)") from None
+        raise LinkError(f"key file {p}: not text (64 hex characters expected)") from None
     body = text[:-1] if text.endswith("\n") else text
     if len(body) != KEY_HEX:
-        raise ModelError(f"key file {p}: {len(body)} characters, expected {KEY_HEX} hex "
-                         "characters (32 bytes)")
+        raise LinkError(f"key file {p}: {len(body)} characters, expected {KEY_HEX} hex "
+                        "characters (32 bytes)")
     try:
         return bytes.fromhex(body)
     except ValueError:
-        raise ModelError(f"key file {p}: not hexadecimal (64 hex characters expected)") from None
+        raise LinkError(f"key file {p}: not hexadecimal (64 hex characters expected)") from None
 
 
 def new_key(path: str | Path) -> Path:
@@ -159,7 +159,7 @@ class ArmLink:
             self.conn = mavutil.mavlink_connection(device, source_system=255,
                                                    source_component=190, **kw)
         except Exception as exc:   # mavutil raises what its transport raises
-            raise ModelError(f"link {self.address}: cannot open: {exc}") from None
+            raise LinkError(f"link {self.address}: cannot open: {exc}") from None
 
     def close(self) -> None:
         if self.conn is not None:
@@ -274,7 +274,7 @@ class ArmLink:
         return out
 
     def wait_cycle(self, cycle: int, timeout: float) -> ArmState:
-        """The state of `cycle` (earlier ones are dropped); ModelError after `timeout` s."""
+        """The state of `cycle` (earlier ones are dropped); LinkError after `timeout` s."""
         end = time.monotonic() + timeout
         while True:
             for i, s in enumerate(self._states):
@@ -284,8 +284,8 @@ class ArmLink:
             self._states = [s for s in self._states if s.cycle > cycle]
             left = end - time.monotonic()
             if left <= 0:
-                raise ModelError(f"link {self.address}: no state of cycle {cycle} within "
-                                 f"{timeout:g} s")
+                raise LinkError(f"link {self.address}: no state of cycle {cycle} within "
+                                f"{timeout:g} s")
             self._pump(min(left, 0.05))
 
     @property
@@ -305,14 +305,14 @@ class ArmLink:
 
     def connect(self) -> None:
         """Open the link and wait for the firmware's HEARTBEAT (the host's go out meanwhile);
-        a ModelError naming the address after `timeout` s."""
+        a LinkError naming the address after `timeout` s."""
         self.open()
         end = time.monotonic() + self.timeout
         self.firmware_heartbeat = None
         while self.firmware_heartbeat is None:
             if time.monotonic() > end:
-                raise ModelError(f"link {self.address}: no HEARTBEAT from the firmware within "
-                                 f"{self.timeout:g} s")
+                raise LinkError(f"link {self.address}: no HEARTBEAT from the firmware within "
+                                f"{self.timeout:g} s")
             self.heartbeat()
             self._pump(0.05)
 
@@ -341,7 +341,7 @@ class ArmLink:
         return cmd
 
     def command(self, name: str, arg: float = 0) -> int:
-        """A command and its COMMAND_ACK: the MAV_RESULT; ModelError if none within timeout.
+        """A command and its COMMAND_ACK: the MAV_RESULT; LinkError if none within timeout.
         "controller" takes the ARM_CONTROLLER number (or a name: tvude, ude, pd)."""
         if isinstance(arg, str):
             if arg not in CONTROLLERS:
@@ -351,8 +351,8 @@ class ArmLink:
         end = time.monotonic() + self.timeout
         while cmd not in self.acks:
             if time.monotonic() > end:
-                raise ModelError(f"link {self.address}: no COMMAND_ACK for {name} within "
-                                 f"{self.timeout:g} s")
+                raise LinkError(f"link {self.address}: no COMMAND_ACK for {name} within "
+                                f"{self.timeout:g} s")
             self.heartbeat()
             self._pump(0.02)
         return self.acks.pop(cmd)
@@ -362,8 +362,8 @@ class ArmLink:
         end = time.monotonic() + self.timeout
         while not done():
             if time.monotonic() > end:
-                raise ModelError(f"link {self.address}: {what} not answered within "
-                                 f"{self.timeout:g} s")
+                raise LinkError(f"link {self.address}: {what} not answered within "
+                                f"{self.timeout:g} s")
             self.heartbeat()
             self._pump(0.02)
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from tvude.codegen.bus import FAULTS, bus_definition, write_bus
 from tvude.codegen.core import generate_core
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import RigError
 from tvude.codegen.gains import stability_settings
 from tvude.codegen.mavlink import write_protocol_modules
 from tvude.codegen.model import load_robot
@@ -163,7 +163,7 @@ def test_drives_time_out_when_the_firmware_stops_commanding(bench, bus, firmware
 
 
 def test_silent_firmware_is_an_error(bench, bus, firmware_lib):
-    with pytest.raises(ModelError, match="firmware did not answer cycle 5"):
+    with pytest.raises(RigError, match="firmware did not answer cycle 5"):
         _hold_run(bench, bus, stand_in(firmware_lib, "--hang-at", "5"), 10)
 
 

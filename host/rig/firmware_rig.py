@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import FirmwareError, LinkError, ModelError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError, RigError
 from tvude.codegen.names import Mode
 from tvude.host.sim.cosim import PLANT_SIGNALS, Event, Run, Setpoints
 from tvude.host.wire.link import ArmLink, ArmState
@@ -156,8 +156,8 @@ class Rig:
         try:
             self.hub = Hub(port)
         except OSError as exc:
-            raise ModelError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
-                             f"{exc.strerror or exc}") from None
+            raise RigError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
+                           f"{exc.strerror or exc}") from None
         self.link_port = link_port or free_port()
         # the link is signed: a key of this run's own unless given (the firmware reads it
         # from a key file)
@@ -191,14 +191,14 @@ class Rig:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL)
         except OSError as exc:
-            raise ModelError(f"cannot start the firmware ({cmd[0]}): "
-                             f"{exc.strerror or exc}") from None
+            raise RigError(f"cannot start the firmware ({cmd[0]}): "
+                           f"{exc.strerror or exc}") from None
         end = time.monotonic() + timeout
         while self.firmware_addr is None:
             self._check_alive()
             if time.monotonic() > end:
-                raise ModelError(f"the firmware sent no HELLO within {timeout:g} s: "
-                                 f"{self.firmware_output()}")
+                raise RigError(f"the firmware sent no HELLO within {timeout:g} s: "
+                               f"{self.firmware_output()}")
             self.hub.receive(0.05)
             self.firmware_addr = next((a for a in self.hub.participants
                                        if a not in self.hub.clients), None)
@@ -212,8 +212,8 @@ class Rig:
 
     def _check_alive(self) -> None:
         if self.proc is not None and self.proc.poll() is not None:
-            raise ModelError(f"the firmware exited with status {self.proc.returncode}: "
-                             f"{self.firmware_output()}")
+            raise RigError(f"the firmware exited with status {self.proc.returncode}: "
+                           f"{self.firmware_output()}")
 
     def finish(self, timeout: float = 2.0) -> dict[str, str] | None:
         """BYE to the firmware; it leaves its loop and prints its summary line (`tvude-fw:
@@ -274,7 +274,7 @@ class Rig:
         try:
             state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
         except LinkError:
-            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
+            raise RigError(f"the firmware sent no telemetry in cycle {k}") from None
         self.cycle += 1
         return state
 
@@ -297,8 +297,8 @@ class Rig:
             left = end - time.monotonic()
             if left <= 0:
                 self._check_alive()
-                raise ModelError(f"firmware did not answer cycle {k}: "
-                                 f"{self.firmware_output()}")
+                raise RigError(f"firmware did not answer cycle {k}: "
+                               f"{self.firmware_output()}")
             got = self.hub.receive(min(left, 0.1))
             if got is None:
                 if self.proc is not None and self.proc.poll() is not None:

@@ -24,7 +24,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, RigError
 from tvude.host.wire.link import load_key
 
 BEHIND = 0.1    # s behind the wall clock: the rig says (once) that it runs slower
@@ -45,8 +45,8 @@ def parse_serve_address(address: str) -> int:
         try:
             s.bind(("127.0.0.1", p))
         except OSError as exc:
-            raise ModelError(f"--mavlink {address}: cannot serve there: "
-                             f"{exc.strerror or exc}") from None
+            raise RigError(f"--mavlink {address}: cannot serve there: "
+                           f"{exc.strerror or exc}") from None
     return p
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import FirmwareError, LinkError, ModelError, OutputError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError, OutputError, RigError
 from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
@@ -244,7 +244,7 @@ class SilProcess:
                 return self
             if not line or time.monotonic() > end:
                 self.__exit__()
-                raise ModelError(f"--sil: the rig did not start: {self._last_error()}")
+                raise RigError(f"--sil: the rig did not start: {self._last_error()}")
 
     def _last_error(self) -> str:
         self._err.seek(0)

@@ -76,7 +76,10 @@ def new_key(path: str | Path) -> Path:
     import secrets
 
     p = Path(path).expanduser()
-    p.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:   # a file where its folder should be, or no right to make it
+        raise OutputError(f"key file {p}: cannot make its folder: {exc.strerror or exc}") from None
     try:
         fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:

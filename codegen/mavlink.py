@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import __version__
-from .errors import ModelError
+from .errors import ModelError, ToolchainError
 
 DIALECT = Path(__file__).parent / "dialect" / "tvude_arm.xml"
 INCLUDES = ("common.xml", "standard.xml", "minimal.xml")
@@ -60,7 +60,7 @@ def pymavlink_dialects() -> Path:
     try:
         import pymavlink
     except ImportError:
-        raise ModelError("pymavlink is not installed (pip install pymavlink)") from None
+        raise ToolchainError("pymavlink is not installed (pip install pymavlink)") from None
     return Path(pymavlink.__file__).parent / "dialects" / "v20"
 
 
@@ -79,7 +79,7 @@ def dialect_folder(work: Path, xml: Path = DIALECT) -> Path:
     src = pymavlink_dialects()
     for name in INCLUDES:
         if not (src / name).is_file():
-            raise ModelError(f"pymavlink ships no {name} in {src}")
+            raise ToolchainError(f"pymavlink ships no {name} in {src}")
         shutil.copyfile(src / name, work / name)
     dest = work / xml.name
     shutil.copyfile(xml, dest)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError, RigError
 from tvude.codegen.names import Mode
 from tvude.codegen.rig_protocol import (
     BYE,
@@ -122,8 +122,8 @@ class Rig:
         try:
             self.hub = Hub(port)
         except OSError as exc:
-            raise ModelError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
-                             f"{exc.strerror or exc}") from None
+            raise RigError(f"rig: cannot open the bus on 127.0.0.1:{port}: "
+                           f"{exc.strerror or exc}") from None
         self.link_port = link_port or free_port()
         # the link is signed: a key of this run's own unless given (the firmware reads it
         # from a key file)
@@ -157,14 +157,14 @@ class Rig:
             self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                          stdin=subprocess.DEVNULL)
         except OSError as exc:
-            raise ModelError(f"cannot start the firmware ({cmd[0]}): "
-                             f"{exc.strerror or exc}") from None
+            raise RigError(f"cannot start the firmware ({cmd[0]}): "
+                           f"{exc.strerror or exc}") from None
         end = time.monotonic() + timeout
         while self.firmware_addr is None:
             self._check_alive()
             if time.monotonic() > end:
-                raise ModelError(f"the firmware sent no HELLO within {timeout:g} s: "
-                                 f"{self.firmware_output()}")
+                raise RigError(f"the firmware sent no HELLO within {timeout:g} s: "
+                               f"{self.firmware_output()}")
             self.hub.receive(0.05)
             self.firmware_addr = next((a for a in self.hub.participants
                                        if a not in self.hub.clients), None)
@@ -178,8 +178,8 @@ class Rig:
 
     def _check_alive(self) -> None:
         if self.proc is not None and self.proc.poll() is not None:
-            raise ModelError(f"the firmware exited with status {self.proc.returncode}: "
-                             f"{self.firmware_output()}")
+            raise RigError(f"the firmware exited with status {self.proc.returncode}: "
+                           f"{self.firmware_output()}")
 
     def finish(self, timeout: float = 2.0) -> dict[str, str] | None:
         """BYE to the firmware; it leaves its loop and prints its summary line (`tvude-fw:
@@ -239,8 +239,8 @@ class Rig:
         self._exchange(k, t, q_meas, qd_meas)
         try:
             state = self.link.wait_cycle(k, CYCLE_TIMEOUT)
-        except ModelError:
-            raise ModelError(f"the firmware sent no telemetry in cycle {k}") from None
+        except LinkError:
+            raise RigError(f"the firmware sent no telemetry in cycle {k}") from None
         self.cycle += 1
         return state
 
@@ -263,8 +263,8 @@ class Rig:
             left = end - time.monotonic()
             if left <= 0:
                 self._check_alive()
-                raise ModelError(f"firmware did not answer cycle {k}: "
-                                 f"{self.firmware_output()}")
+                raise RigError(f"firmware did not answer cycle {k}: "
+                               f"{self.firmware_output()}")
             got = self.hub.receive(min(left, 0.1))
             if got is None:
                 if self.proc is not None and self.proc.poll() is not None:
@@ -286,8 +286,8 @@ class Rig:
             now = self.link.params.get(pid)
             if now is None or np.float32(now) != np.float32(value):
                 why = "; ".join(t for _, t in self.link.statustexts[-3:]) or "no echo"
-                raise ModelError(f"the firmware did not take {pid} = {value:g} (it has "
-                                 f"{now}): {why}")
+                raise FirmwareError(f"the firmware did not take {pid} = {value:g} (it has "
+                                    f"{now}): {why}")
 
     # -- a whole run -------------------------------------------------------------------------
     def run(self, controller: str, setpoints: Setpoints, events: list[Event] | None = None,
@@ -329,8 +329,8 @@ class Rig:
             if not armed:
                 # MODE and ARM until the firmware says it is armed: it may want feedback first
                 if k >= ARM_CYCLES:
-                    raise ModelError(f"the firmware did not arm within {ARM_CYCLES} cycles "
-                                     f"(state {state[k - 1]}, reason {reason:#x})")
+                    raise FirmwareError(f"the firmware did not arm within {ARM_CYCLES} cycles "
+                                        f"(state {state[k - 1]}, reason {reason:#x})")
                 self.command("controller", Mode[controller.upper()])
                 self.command("arm")
             tm = self.step(plant.time, setpoints.q[k], setpoints.qd[k], setpoints.qdd[k],
@@ -379,8 +379,8 @@ def firmware_command(spec: str | Sequence[str]) -> list[str]:
     if not cmd:
         raise ModelError("--via sil: no firmware command given")
     if shutil.which(cmd[0]) is None and not Path(cmd[0]).is_file():
-        raise ModelError(f"--via sil: the firmware interpreter '{cmd[0]}' is not found (build "
-                         "it with `tvude firmware build --board unix`)")
+        raise FirmwareError(f"--via sil: the firmware interpreter '{cmd[0]}' is not found (build "
+                            "it with `tvude firmware build --board unix`)")
     return cmd
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import FirmwareError, LinkError, ModelError, OutputError, RigError
 from tvude.codegen.names import CONTROLLERS
 
 from . import supervisor as sv
@@ -172,7 +172,7 @@ def execute(robot, opts: RunOptions, link_factory=None) -> RunResult:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise ModelError(f"--out {out}: cannot write here: {exc.strerror or exc}") from None
+            raise OutputError(f"--out {out}: cannot write here: {exc.strerror or exc}") from None
         tlog[0] = Tlog(out / "run.tlog")
         stack.callback(tlog[0].close)
         for raw, t in frames:
@@ -244,7 +244,7 @@ class SilProcess:
                 return self
             if not line or time.monotonic() > end:
                 self.__exit__()
-                raise ModelError(f"--sil: the rig did not start: {self._last_error()}")
+                raise RigError(f"--sil: the rig did not start: {self._last_error()}")
 
     def _last_error(self) -> str:
         self._err.seek(0)
@@ -281,10 +281,10 @@ def _first_state(link, address: str):
             if steps:
                 return seen[-1], min(steps)
     if seen:
-        raise ModelError(f"link {address}: one joint state but no second within "
-                         f"{FIRST_STATE_TIMEOUT:g} s")
-    raise ModelError(f"link {address}: HEARTBEAT but no joint state within "
-                     f"{FIRST_STATE_TIMEOUT:g} s")
+        raise LinkError(f"link {address}: one joint state but no second within "
+                        f"{FIRST_STATE_TIMEOUT:g} s")
+    raise LinkError(f"link {address}: HEARTBEAT but no joint state within "
+                    f"{FIRST_STATE_TIMEOUT:g} s")
 
 
 def _drain(link, limit: float = 2.0) -> None:
@@ -332,11 +332,11 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
         accepted = link.mav.MAV_RESULT_ACCEPTED
         result = _command(link, "controller", opts.controller)
         if result != accepted:
-            raise ModelError(f"the firmware refused controller {opts.controller} "
-                             f"(MAV_RESULT {result})")
+            raise FirmwareError(f"the firmware refused controller {opts.controller} "
+                                f"(MAV_RESULT {result})")
         result = _command(link, "arm", 1)
         if result != accepted:
-            raise ModelError(f"the firmware refused to arm (MAV_RESULT {result})")
+            raise FirmwareError(f"the firmware refused to arm (MAV_RESULT {result})")
         armed_by = clock() + ARM_TIMEOUT
         done_at = None
         acted = False
@@ -388,7 +388,7 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
                            f"{sv.FW_STATE_NAMES.get(states[-1].state, '?')})", now,
                            states[-1].cycle)
             if sup.state == sv.ARMING and now > armed_by:
-                raise ModelError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
+                raise FirmwareError(f"the firmware did not arm within {ARM_TIMEOUT:g} s")
             if sup.trip is not None and not acted:
                 acted, trip = True, sup.trip
                 status = "lost" if trip.watch == "link" else "stopped"
@@ -442,7 +442,7 @@ def _run(robot, opts, link, stream: Stream, cfg, rate, watch, out: Path, tlog) -
 def _safe(link, name: str, arg: float = 0) -> None:
     try:
         link.command(name, arg)
-    except (ModelError, OSError):
+    except (LinkError, OSError):
         pass   # the firmware is gone: its own watchdog holds the arm
 
 

@@ -5,7 +5,7 @@ the rig's seams (`fault_injection`) and judged against its expectation (`fault_v
 from __future__ import annotations
 
 import numpy as np
-from tvude.codegen.errors import ModelError
+from tvude.codegen.errors import ModelError, TvudeError
 
 from .fault_catalogue import (
     AFTER,
@@ -151,7 +151,7 @@ def run_matrix(robot, controllers, settings, work, firmware_cmd, names=None,
             try:
                 cell, _ = run_cell(bench, f, c, firmware_cmd, base.peak_e, seed,
                                    base=base_run.signals, reference_ok=base.ok)
-            except ModelError as exc:   # the cell failed to run: recorded, the matrix goes on
+            except TvudeError as exc:   # the cell failed to run: recorded, the matrix goes on
                 cell = Cell(f.name, c, f.expectation(c), "error", float("nan"), [], False, -1,
                             str(exc), base.peak_e)
             cells.append(cell)

@@ -45,6 +45,19 @@ def _stability(args: argparse.Namespace, robot):
                               margin=args.margin)
 
 
+def _add_new_folder(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder (created; must not exist or "
+                   "be empty)")
+
+
+def _add_model_command(p: argparse.ArgumentParser, func) -> None:
+    """The robot's and the stability bound's options of a command that builds from the model,
+    and the function that runs it."""
+    _add_robot_args(p)
+    _add_stability_args(p)
+    p.set_defaults(func=func)
+
+
 def _add_stability_args(p: argparse.ArgumentParser, rate_default: float | None = None) -> None:
     p.add_argument("--rate", type=float, default=rate_default,
                    help="control rate, Hz (default: the config's, else 1000)")
@@ -399,15 +412,12 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=cmd_model_info)
     gen = sub.add_parser("codegen", help="generate the C control core, its MicroPython module "
                          "and the portable MicroPython step")
-    gen.add_argument("--out", required=True, help="output folder (created; must not exist or "
-                     "be empty)")
+    _add_new_folder(gen)
     gen.add_argument("--precision", choices=PRECISIONS, default=PRECISIONS[0])
     gen.add_argument("--coriolis", choices=CORIOLIS, default=CORIOLIS[0],
                      help="the torque law's C(q, q̇): Slotine–Li (default; Ṁ = C + Cᵀ, the "
                      "cheaper pass) or the Christoffel matrix")
-    _add_robot_args(gen)
-    _add_stability_args(gen)
-    gen.set_defaults(func=cmd_codegen)
+    _add_model_command(gen, cmd_codegen)
     gains = sub.add_parser("gains", help="the velocity gains against the sampled loop's "
                            "stability bound")
     gains_sub = gains.add_subparsers(dest="gains_command", required=True, parser_class=_Parser)
@@ -416,9 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     derive = gains_sub.add_parser("derive", help="write safe gains for the rate and delay")
     derive.add_argument("--out", required=True, help="the TOML file to write")
     for p in (check, derive):
-        _add_robot_args(p)
-        _add_stability_args(p)
-        p.set_defaults(func=cmd_gains)
+        _add_model_command(p, cmd_gains)
     fmu = sub.add_parser("fmu", help="build the plant (the true arm) as an FMI 2.0 "
                          "co-simulation FMU")
     fmu.add_argument("--out", required=True, help="the .fmu file to write")
@@ -429,11 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     fwb = fw_sub.add_parser("build", help="build MicroPython with the core, its module and the "
                             "application frozen in (MICROPYTHON_DIR, or ../shared/micropython)")
     fwb.add_argument("--board", required=True, choices=("unix", "qemu", "teensy41"))
-    fwb.add_argument("--out", required=True, help="output folder (created; must not exist or "
-                     "be empty)")
-    _add_robot_args(fwb)
-    _add_stability_args(fwb)
-    fwb.set_defaults(func=cmd_firmware_build)
+    _add_new_folder(fwb)
+    _add_model_command(fwb, cmd_firmware_build)
     ex = sub.add_parser("experiment", help="the paper's experiments in co-simulation: "
                         "figures and metrics")
     ex.add_argument("scenario", choices=("free", "static", "transient", "all"))

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
-from tvude.codegen.errors import ModelError, TvudeError
+from tvude.codegen.errors import ModelError
 
 # FMU content (sha256) -> its model description and the folder it is unpacked in, shared by
 # every instance of this process: parsing the XML and unzipping cost more than a short run
@@ -66,9 +66,10 @@ def _idle(key: tuple[str, str]):
         return free.pop() if free else None
 
 
-class PlantError(TvudeError, RuntimeError):
-    """The FMU refused a call; the message is what it logged (one line, a TvudeError: the
-    CLI prints it without a traceback)."""
+class PlantError(ModelError, RuntimeError):
+    """The FMU refused a call; the message is what it logged. A ModelError, as the
+    co-simulation's other refusals of the plant are (a value the plant cannot take): the CLI
+    prints it in one line without a traceback."""
 
 
 class PlantFMU:

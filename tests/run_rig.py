@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
-import struct
 import tempfile
 import time
 from pathlib import Path
@@ -21,7 +20,6 @@ import numpy as np
 def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
     from helpers import written_bus
     from tvude.codegen.model import load_robot
-    from tvude.codegen.rig_protocol import DONE, SYNC, control
     from tvude.host.rig.firmware_rig import Rig
     from tvude.host.sim.bench import Settings, prepare, run_setup
     from tvude.host.sim.plant_fmu import PlantFMU
@@ -46,6 +44,7 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
                         return
                 except queue.Empty:
                     pass
+            rig.on_cycle = lambda rig, k: relay.pump()   # after the feedback, before SYNC
             start = time.monotonic()
             T, n = 1.0 / rate, defn.n
             error = None
@@ -64,32 +63,15 @@ def _serve(robot_args, fw_cmd, key, work, rate, pace, max_late, inbox, outbox):
                         plant.set_input(*msg)
                         applied.append((k, *msg))
                     q_log.append(plant.get("q")[:n])
-                    for bus, can_id, data in rig.drives.feedback(k, plant.get("q_meas"),
-                                                                 plant.get("qd_meas")):
-                        rig.hub.frame(bus, can_id, data, k)
-                    relay.pump()
-                    rig.hub.send(control(SYNC, k, struct.pack("<d", plant.time)))
-                    end = time.monotonic() + 2.0
-                    while True:
-                        if time.monotonic() > end:
-                            raise RuntimeError(f"the firmware did not answer cycle {k}: "
-                                               f"{rig.firmware_output()}")
-                        got = rig.hub.receive(0.1)
-                        if got is None:
-                            continue
-                        d, _ = got
-                        if d.control:
-                            if d.can_id == DONE and d.cycle == k:
-                                break
-                            continue
-                        rig.drives.receive(d.bus, d.can_id, d.data)
+                    # the rig's own cycle: feedback, the host's frames (on_cycle), SYNC, the
+                    # commands until DONE
+                    rig.tick(plant.time, plant.get("q_meas"), plant.get("qd_meas"))
                     rig.hub.log.clear()
                     relay.pump()
                     tau = rig.drives.apply(T)
                     if rig.drives.enabled.any():
                         plant.set_torque(tau)
                         plant.step(T)
-                    rig.cycle += 1
                     ahead = start + rig.cycle / pace - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)

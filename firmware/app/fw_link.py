@@ -74,14 +74,6 @@ from tvude_mav import (
     PARAM_VALUE_PARAM_VALUE,
 )
 
-BAD_CRC = tvmav.BAD_CRC
-OK_SIGNED = tvmav.OK_SIGNED
-OK_UNSIGNED = tvmav.OK_UNSIGNED
-REPLAY = tvmav.REPLAY
-BAD_SIGNATURE = tvmav.BAD_SIGNATURE
-NO_KEY = tvmav.NO_KEY
-UNSIGNED = tvmav.UNSIGNED
-
 NONE = const(0)
 SETPOINT = const(1)
 COMMAND = const(2)

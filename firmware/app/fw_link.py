@@ -150,6 +150,11 @@ def _times(layout, offset):
     return bytes(out)
 
 
+def _ls(i):
+    """A read-only attribute of a Link: its self.ls[i]."""
+    return property(lambda self: self.ls[i])
+
+
 # ARM_JOINT_STATE's time_usec: the cycle times its period, in 64 bits in C (a Python product
 # would be a long int, allocated, past 2**30)
 OUT_JOINT_STATE = _times(OUT_ARM_JOINT_STATE, ARM_JOINT_STATE_TIME_USEC)
@@ -180,29 +185,13 @@ class Link:
         self.drive_faults = bytearray(n)   # ARM_STATUS's, per joint, when a drive has one
 
     # --- in --------------------------------------------------------------------------
-    @property
-    def rejected_unsigned(self):
-        return self.ls[LS_UNSIGNED]
-
-    @property
-    def rejected_signature(self):
-        return self.ls[LS_SIGNATURE]
-
-    @property
-    def rejected_replay(self):
-        return self.ls[LS_REPLAY]
-
-    @property
-    def bad(self):
-        return self.ls[LS_BAD]
-
-    @property
-    def sysid(self):
-        return self.ls[LS_SYSID]
-
-    @property
-    def compid(self):
-        return self.ls[LS_COMPID]
+    # the refusals counted and the sender of the last frame returned, read-only
+    rejected_unsigned = _ls(LS_UNSIGNED)
+    rejected_signature = _ls(LS_SIGNATURE)
+    rejected_replay = _ls(LS_REPLAY)
+    bad = _ls(LS_BAD)
+    sysid = _ls(LS_SYSID)
+    compid = _ls(LS_COMPID)
 
     def queue_into(self, fifo, ring, seqs, layout):
         """The setpoint FIFO drain() pushes into (tvmav.push's buffers)."""

@@ -3,9 +3,10 @@
 //
 //   modtvude.c          the module: its globals table (the names `import tvude` gives; the
 //                       modes and status bits are filled in from codegen/names.py at its
-//                       marked line: firmware/usermod.py), all_finite, recv_once
+//                       marked line: firmware/usermod.py), all_finite, recv_once; the types'
+//                       read-only int attributes (tvude_int_attr)
 //   modtvude.h          what the files share: buffer views, the codec's field helpers, the
-//                       objects this table names
+//                       types' definition (TVUDE_TYPE), the objects this table names
 //   tvude_buffers.c     typed views of Python buffers (tvude_any_buffer, _bytes, _int32s)
 //   tvude_controller.c  Controller (step, bind and its Step, parameters, mode, diagnostics)
 //   tvude_codec.c       the fixed-point codec: fx_load, fx_store, fx_unpack, fx_pack, fx_bits,
@@ -47,6 +48,25 @@ static mp_obj_t tvude_recv_once(mp_obj_t sock_in, mp_obj_t buf_in) {
     return MP_OBJ_NEW_SMALL_INT(got);
 }
 static MP_DEFINE_CONST_FUN_OBJ_2(tvude_recv_once_obj, tvude_recv_once);
+
+// the attr slot of a TVUDE_INT_ATTR_TYPE: `attr` read from its table (stored or deleted:
+// refused, read-only), any other name looked up in the locals dict (the methods)
+void tvude_int_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest,
+    const tvude_int_attr_t *attrs, size_t count) {
+    MP_STATIC_ASSERT(sizeof(size_t) == sizeof(mp_int_t)); // a field read as one word
+    if (dest[0] != MP_OBJ_NULL) {
+        return; // read-only
+    }
+    for (size_t i = 0; i < count; ++i) {
+        if (attrs[i].name == attr) {
+            mp_int_t v;
+            memcpy(&v, (const char *)MP_OBJ_TO_PTR(self_in) + attrs[i].offset, sizeof v);
+            dest[0] = MP_OBJ_NEW_SMALL_INT(v);
+            return;
+        }
+    }
+    dest[1] = MP_OBJ_SENTINEL; // the methods, from the locals dict
+}
 
 static const mp_rom_map_elem_t tvude_module_globals_table[] = {
     { MP_ROM_QSTR(MP_QSTR___name__), MP_ROM_QSTR(MP_QSTR_tvude) },

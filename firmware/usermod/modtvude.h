@@ -29,6 +29,33 @@ void tvude_check_field(size_t count, size_t stride, size_t offset, size_t nbytes
     size_t len);
 int64_t tvude_field(const uint8_t *f, size_t nbytes, bool is_signed);
 
+// the module's types (Controller, Stats, Feedback): TVUDE_TYPE(Name, prefix) defines
+// tvude_type_<Name> (Python name <Name>), made by <prefix>_make_new, its methods the entries
+// of <prefix>_locals_dict_table. TVUDE_INT_ATTR_TYPE(Name, prefix) the same with read-only
+// int attributes: <prefix>_int_attrs, a table of tvude_int_attr_t (an attribute's name and its
+// word in the object), read by tvude_int_attr (modtvude.c); a name not in it is a method.
+#define TVUDE_TYPE(Name, prefix) \
+    static MP_DEFINE_CONST_DICT(prefix##_locals_dict, prefix##_locals_dict_table); \
+    MP_DEFINE_CONST_OBJ_TYPE(tvude_type_##Name, MP_QSTR_##Name, MP_TYPE_FLAG_NONE, \
+        make_new, prefix##_make_new, locals_dict, &prefix##_locals_dict)
+#define TVUDE_INT_ATTR_TYPE(Name, prefix) \
+    static void prefix##_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) { \
+        tvude_int_attr(self_in, attr, dest, prefix##_int_attrs, \
+            MP_ARRAY_SIZE(prefix##_int_attrs)); \
+    } \
+    static MP_DEFINE_CONST_DICT(prefix##_locals_dict, prefix##_locals_dict_table); \
+    MP_DEFINE_CONST_OBJ_TYPE(tvude_type_##Name, MP_QSTR_##Name, MP_TYPE_FLAG_NONE, \
+        make_new, prefix##_make_new, attr, prefix##_attr, locals_dict, &prefix##_locals_dict)
+
+// a read-only int attribute: its name, and the offset of its field in the object (an
+// mp_int_t, or a size_t: the same word)
+typedef struct _tvude_int_attr_t {
+    qstr name;
+    size_t offset;
+} tvude_int_attr_t;
+void tvude_int_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest,
+    const tvude_int_attr_t *attrs, size_t count);
+
 // what the module's globals table (modtvude.c) names, by the file that defines it
 extern const mp_obj_type_t tvude_type_Controller;           // tvude_controller.c
 MP_DECLARE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_fx_load_obj);    // tvude_codec.c

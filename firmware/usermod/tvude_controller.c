@@ -146,12 +146,4 @@ static const mp_rom_map_elem_t tvude_controller_locals_dict_table[] = {
     { MP_ROM_QSTR(MP_QSTR_reset), MP_ROM_PTR(&tvude_controller_reset_obj) },
     { MP_ROM_QSTR(MP_QSTR_diagnostics), MP_ROM_PTR(&tvude_controller_diagnostics_obj) },
 };
-static MP_DEFINE_CONST_DICT(tvude_controller_locals_dict, tvude_controller_locals_dict_table);
-
-MP_DEFINE_CONST_OBJ_TYPE(
-    tvude_type_Controller,
-    MP_QSTR_Controller,
-    MP_TYPE_FLAG_NONE,
-    make_new, tvude_controller_make_new,
-    locals_dict, &tvude_controller_locals_dict
-    );
+TVUDE_TYPE(Controller, tvude_controller);

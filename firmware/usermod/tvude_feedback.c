@@ -33,6 +33,12 @@ typedef struct _tvude_feedback_obj_t {
     tvude_enc_t enc[];
 } tvude_feedback_obj_t;
 
+static const tvude_int_attr_t tvude_feedback_int_attrs[] = {
+    { MP_QSTR_stuck, offsetof(tvude_feedback_obj_t, stuck) },
+    { MP_QSTR_oldest, offsetof(tvude_feedback_obj_t, oldest) },
+    { MP_QSTR_n, offsetof(tvude_feedback_obj_t, n) },
+};
+
 // the frames of a tuple of n buffers of at least `least` bytes, into enc[j].fb (or .cmd)
 static void tvude_feedback_frames(tvude_feedback_obj_t *self, mp_obj_t of, size_t least,
     bool cmd) {
@@ -230,33 +236,8 @@ static mp_obj_t tvude_feedback_state(mp_obj_t self_in, mp_obj_t out_in) {
 }
 static MP_DEFINE_CONST_FUN_OBJ_2(tvude_feedback_state_obj, tvude_feedback_state);
 
-static void tvude_feedback_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
-    tvude_feedback_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    if (dest[0] != MP_OBJ_NULL) {
-        return; // read-only
-    }
-    if (attr == MP_QSTR_stuck) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->stuck);
-    } else if (attr == MP_QSTR_oldest) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->oldest);
-    } else if (attr == MP_QSTR_n) {
-        dest[0] = MP_OBJ_NEW_SMALL_INT(self->n);
-    } else {
-        dest[1] = MP_OBJ_SENTINEL; // the methods, from the locals dict
-    }
-}
-
 static const mp_rom_map_elem_t tvude_feedback_locals_dict_table[] = {
     { MP_ROM_QSTR(MP_QSTR_update), MP_ROM_PTR(&tvude_feedback_update_obj) },
     { MP_ROM_QSTR(MP_QSTR_state), MP_ROM_PTR(&tvude_feedback_state_obj) },
 };
-static MP_DEFINE_CONST_DICT(tvude_feedback_locals_dict, tvude_feedback_locals_dict_table);
-
-MP_DEFINE_CONST_OBJ_TYPE(
-    tvude_type_Feedback,
-    MP_QSTR_Feedback,
-    MP_TYPE_FLAG_NONE,
-    make_new, tvude_feedback_make_new,
-    attr, tvude_feedback_attr,
-    locals_dict, &tvude_feedback_locals_dict
-    );
+TVUDE_INT_ATTR_TYPE(Feedback, tvude_feedback);

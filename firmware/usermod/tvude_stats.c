@@ -10,6 +10,14 @@ typedef struct _tvude_stats_obj_t {
     bool started;
 } tvude_stats_obj_t;
 
+static const tvude_int_attr_t tvude_stats_int_attrs[] = {
+    { MP_QSTR_nominal, offsetof(tvude_stats_obj_t, nominal) },
+    { MP_QSTR_mean, offsetof(tvude_stats_obj_t, mean) },
+    { MP_QSTR_jitter, offsetof(tvude_stats_obj_t, jitter) },
+    { MP_QSTR_max_exec, offsetof(tvude_stats_obj_t, max_exec) },
+    { MP_QSTR_overruns, offsetof(tvude_stats_obj_t, overruns) },
+};
+
 // time.ticks_diff(a, b) of two ticks_us values
 static mp_int_t tvude_ticks_diff(mp_uint_t a, mp_uint_t b) {
     return ((a - b + MICROPY_PY_TIME_TICKS_PERIOD / 2) & (MICROPY_PY_TIME_TICKS_PERIOD - 1))
@@ -85,43 +93,8 @@ static mp_obj_t tvude_stats_done(size_t n_args, const mp_obj_t *args) {
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_stats_done_obj, 1, 2, tvude_stats_done);
 
-static void tvude_stats_attr(mp_obj_t self_in, qstr attr, mp_obj_t *dest) {
-    tvude_stats_obj_t *self = MP_OBJ_TO_PTR(self_in);
-    if (dest[0] != MP_OBJ_NULL) {
-        return; // read-only
-    }
-    switch (attr) {
-        case MP_QSTR_nominal:
-            dest[0] = MP_OBJ_NEW_SMALL_INT(self->nominal);
-            break;
-        case MP_QSTR_mean:
-            dest[0] = MP_OBJ_NEW_SMALL_INT(self->mean);
-            break;
-        case MP_QSTR_jitter:
-            dest[0] = MP_OBJ_NEW_SMALL_INT(self->jitter);
-            break;
-        case MP_QSTR_max_exec:
-            dest[0] = MP_OBJ_NEW_SMALL_INT(self->max_exec);
-            break;
-        case MP_QSTR_overruns:
-            dest[0] = MP_OBJ_NEW_SMALL_INT(self->overruns);
-            break;
-        default:
-            dest[1] = MP_OBJ_SENTINEL; // the methods, from the locals dict
-    }
-}
-
 static const mp_rom_map_elem_t tvude_stats_locals_dict_table[] = {
     { MP_ROM_QSTR(MP_QSTR_tick), MP_ROM_PTR(&tvude_stats_tick_obj) },
     { MP_ROM_QSTR(MP_QSTR_done), MP_ROM_PTR(&tvude_stats_done_obj) },
 };
-static MP_DEFINE_CONST_DICT(tvude_stats_locals_dict, tvude_stats_locals_dict_table);
-
-MP_DEFINE_CONST_OBJ_TYPE(
-    tvude_type_Stats,
-    MP_QSTR_Stats,
-    MP_TYPE_FLAG_NONE,
-    make_new, tvude_stats_make_new,
-    attr, tvude_stats_attr,
-    locals_dict, &tvude_stats_locals_dict
-    );
+TVUDE_INT_ATTR_TYPE(Stats, tvude_stats);

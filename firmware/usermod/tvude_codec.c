@@ -6,21 +6,22 @@
 // unpacks the feedback frames as fx_unpack does).
 #include "modtvude.h"
 
-static size_t tvude_index(mp_obj_t i_in, size_t len) {
+// &arr[i] of fx_load and fx_store's (arr, i): arr a buffer of reals, IndexError outside it
+static tvude_real *tvude_element(mp_obj_t arr_in, mp_obj_t i_in, mp_uint_t flags) {
+    size_t len;
+    tvude_real *a = tvude_any_buffer(arr_in, &len, flags);
     mp_int_t i = mp_obj_get_int(i_in);
     if (i < 0 || (size_t)i >= len) {
         mp_raise_type(&mp_type_IndexError);
     }
-    return (size_t)i;
+    return a + i;
 }
 
 // fx_load(arr, i, raw, scale): arr[i] = raw * scale (raw an int, scale a float)
 static mp_obj_t tvude_fx_load(size_t n_args, const mp_obj_t *args) {
     (void)n_args;
-    size_t len;
-    tvude_real *a = tvude_any_buffer(args[0], &len, MP_BUFFER_WRITE);
-    a[tvude_index(args[1], len)] =
-        (tvude_real)((mp_float_t)mp_obj_get_int(args[2]) * mp_obj_get_float(args[3]));
+    tvude_real *a = tvude_element(args[0], args[1], MP_BUFFER_WRITE);
+    *a = (tvude_real)((mp_float_t)mp_obj_get_int(args[2]) * mp_obj_get_float(args[3]));
     return mp_const_none;
 }
 MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_fx_load_obj, 4, 4, tvude_fx_load);
@@ -29,9 +30,8 @@ MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvude_fx_load_obj, 4, 4, tvude_fx_load);
 // (small ints); NaN gives 0.
 static mp_obj_t tvude_fx_store(size_t n_args, const mp_obj_t *args) {
     (void)n_args;
-    size_t len;
-    const tvude_real *a = tvude_any_buffer(args[0], &len, MP_BUFFER_READ);
-    double v = (double)a[tvude_index(args[1], len)] * (double)mp_obj_get_float(args[2]);
+    const tvude_real *a = tvude_element(args[0], args[1], MP_BUFFER_READ);
+    double v = (double)*a * (double)mp_obj_get_float(args[2]);
     mp_int_t lo = mp_obj_get_int(args[3]), hi = mp_obj_get_int(args[4]), r;
     if (!(v == v)) {
         r = 0;

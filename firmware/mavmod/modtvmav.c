@@ -237,6 +237,17 @@ static void need(size_t have, size_t want) {
     }
 }
 
+// the (buffer, offset) argument pairs of putf, copy and zero: the buffer's bytes from the
+// offset on (an int, within the buffer), and in *left how many there are
+static uint8_t *bytes_from(mp_obj_t obj, mp_obj_t off_in, size_t *left, mp_uint_t flags) {
+    size_t len;
+    uint8_t *b = bytes_of(obj, &len, flags);
+    size_t off = mp_obj_get_int(off_in);
+    need(len, off);
+    *left = len - off;
+    return b + off;
+}
+
 static size_t wire_size(int code) {
     switch (code) {
         case 'B': case 'b': return 1;
@@ -314,17 +325,16 @@ static double get_value(const uint8_t *p, int code) {
 // putf(buf, off, src, start, count, code): src[start:start+count] (array('d')) onto the wire
 static mp_obj_t tvmav_putf(size_t n_args, const mp_obj_t *args) {
     (void)n_args;
-    size_t blen, slen;
-    uint8_t *b = bytes_of(args[0], &blen, MP_BUFFER_WRITE);
-    size_t off = mp_obj_get_int(args[1]);
+    size_t bleft, slen;
+    uint8_t *b = bytes_from(args[0], args[1], &bleft, MP_BUFFER_WRITE);
     const double *s = doubles_of(args[2], &slen, MP_BUFFER_READ);
     size_t start = mp_obj_get_int(args[3]), count = mp_obj_get_int(args[4]);
     int code = mp_obj_get_int(args[5]);
     size_t size = wire_size(code);
     need(slen, start + count);
-    need(blen, off + count * size);
+    need(bleft, count * size);
     for (size_t i = 0; i < count; ++i) {
-        put_value(b + off + i * size, s[start + i], code);
+        put_value(b + i * size, s[start + i], code);
     }
     return mp_const_none;
 }
@@ -381,14 +391,13 @@ static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_put_obj, 4, 5, tvmav_put);
 // copy(dst, doff, src, soff, count): bytes from src[soff:] to dst[doff:] (no slice objects)
 static mp_obj_t tvmav_copy(size_t n_args, const mp_obj_t *args) {
     (void)n_args;
-    size_t dlen, slen;
-    uint8_t *d = bytes_of(args[0], &dlen, MP_BUFFER_WRITE);
-    size_t doff = mp_obj_get_int(args[1]);
-    const uint8_t *s = bytes_of(args[2], &slen, MP_BUFFER_READ);
-    size_t soff = mp_obj_get_int(args[3]), count = mp_obj_get_int(args[4]);
-    need(dlen, doff + count);
-    need(slen, soff + count);
-    memmove(d + doff, s + soff, count);
+    size_t dleft, sleft;
+    uint8_t *d = bytes_from(args[0], args[1], &dleft, MP_BUFFER_WRITE);
+    const uint8_t *s = bytes_from(args[2], args[3], &sleft, MP_BUFFER_READ);
+    size_t count = mp_obj_get_int(args[4]);
+    need(dleft, count);
+    need(sleft, count);
+    memmove(d, s, count);
     return mp_const_none;
 }
 static MP_DEFINE_CONST_FUN_OBJ_VAR_BETWEEN(tvmav_copy_obj, 5, 5, tvmav_copy);
@@ -415,11 +424,11 @@ static MP_DEFINE_CONST_FUN_OBJ_3(tvmav_get_obj, tvmav_get);
 
 // zero(buf, off, count)
 static mp_obj_t tvmav_zero(mp_obj_t buf_in, mp_obj_t off_in, mp_obj_t count_in) {
-    size_t blen;
-    uint8_t *b = bytes_of(buf_in, &blen, MP_BUFFER_WRITE);
-    size_t off = mp_obj_get_int(off_in), count = mp_obj_get_int(count_in);
-    need(blen, off + count);
-    memset(b + off, 0, count);
+    size_t left;
+    uint8_t *b = bytes_from(buf_in, off_in, &left, MP_BUFFER_WRITE);
+    size_t count = mp_obj_get_int(count_in);
+    need(left, count);
+    memset(b, 0, count);
     return mp_const_none;
 }
 static MP_DEFINE_CONST_FUN_OBJ_3(tvmav_zero_obj, tvmav_zero);

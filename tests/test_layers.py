@@ -90,8 +90,9 @@ def test_codegen_imports_no_consumer(path):
 
 
 def test_no_private_name_crosses_a_module():
+    """Nor from a tool: tools/ is the project's code too (the tests may reach a helper)."""
     crossings = []
-    for folder in PACKAGES:
+    for folder in (*PACKAGES, "tools"):
         for path in modules(folder):
             for mod, names, line in imports(path):
                 if mod.startswith("tvude."):

@@ -16,7 +16,15 @@ import pytest
 pytest.importorskip("distributed", reason="dask[distributed] is not installed")
 
 from tvude.codegen.gains import Workspace, check_gains, workspace_poses  # noqa: E402
-from tvude.host.study.sweep import FACTORS, Study, _bench, design, evaluate, run_sweep, to_table
+from tvude.host.study.sweep import (  # noqa: E402
+    FACTORS,
+    Study,
+    design,
+    evaluate,
+    rate_bench,
+    run_sweep,
+    to_table,
+)
 
 N, PLANTS = 4, 2
 STUDY = Study("transient")
@@ -119,7 +127,7 @@ def test_unsafe_gains_refused_not_run():
         assert rows[c]["reason"].startswith("unsafe gain kappa_max")
         assert rows[c]["peak_e"] is None
     assert rows["pd"]["outcome"] != "refused" and math.isfinite(rows["pd"]["peak_e"])
-    bench, _, stab, _ = _bench(STUDY, sample["rate"])
+    bench, _, stab, _ = rate_bench(STUDY, sample["rate"])
     p = bench.params.copy()
     p["kappa_max"] = 3.0 * p["kappa_max"]
     robot = bench.robot

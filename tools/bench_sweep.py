@@ -35,11 +35,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from tvude.host.study.sweep import (
         Study,
-        _bench,
-        _sorted,
         design,
         evaluate_chunk,
+        rate_bench,
         run_sweep,
+        sorted_rows,
         to_table,
     )
 
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     for rate in sorted({s["rate"] for s in samples}):
-        _bench(study, rate)  # this process's builds, timed apart
+        rate_bench(study, rate)  # this process's builds, timed apart
     build = time.perf_counter() - t0
     t1 = time.perf_counter()
     c1 = time.process_time()
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     serial_cpu = (time.process_time() - c1) / n_serial
     serial_total = build + serial_steady * args.samples
     cluster = run_sweep(study, samples, workers=args.workers)
-    same = (to_table(_sorted(serial_rows, study)).equals(to_table(cluster.rows))
+    same = (to_table(sorted_rows(serial_rows, study)).equals(to_table(cluster.rows))
             if n_serial == args.samples else None)
     out = {"ratio": cluster.seconds / serial_total,
            "peer": "the same samples serially in one process (tvude.host.study.sweep."

@@ -202,7 +202,7 @@ def _work_dir() -> Path:
     return _WORK[0]
 
 
-def _bench(study: Study, rate: float):
+def rate_bench(study: Study, rate: float):
     """(bench, the plant's configured values, the stability workspace) for a rate: built once
     a process."""
     from tvude.codegen.gains import Workspace, stability_settings, workspace_poses
@@ -259,7 +259,7 @@ def refusals(robot, p, stab, ws) -> dict[str, str | None]:
 def evaluate(study: Study, sample: dict) -> list[dict]:
     """One sample, every controller: a row each (the sample's factors, the outcome, the
     metrics of the worst joint)."""
-    bench, values, stab, ws = _bench(study, sample["rate"])
+    bench, values, stab, ws = rate_bench(study, sample["rate"])
     robot = bench.robot
     p = sample_gains(bench.params, sample)
     refused = refusals(robot, p, stab, ws)
@@ -341,7 +341,7 @@ def run_sweep(study: Study, samples: list[dict], scheduler: str | None = None,
             rows += evaluate_chunk(study, c)
             if progress:
                 progress("sweep", (i + 1) / len(chunks))
-        return SweepResult(_sorted(rows, study), time.perf_counter() - t0, 1, "this process")
+        return SweepResult(sorted_rows(rows, study), time.perf_counter() - t0, 1, "this process")
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -367,10 +367,10 @@ def run_sweep(study: Study, samples: list[dict], scheduler: str | None = None,
         if cluster is not None:
             cluster.close()
     where = scheduler or f"LocalCluster of {n_workers}"
-    return SweepResult(_sorted(rows, study), time.perf_counter() - t0, n_workers, where)
+    return SweepResult(sorted_rows(rows, study), time.perf_counter() - t0, n_workers, where)
 
 
-def _sorted(rows: list[dict], study: Study) -> list[dict]:
+def sorted_rows(rows: list[dict], study: Study) -> list[dict]:
     order = {c: i for i, c in enumerate(study.controllers)}
     return sorted(rows, key=lambda r: (r["sample"], order[r["controller"]]))
 

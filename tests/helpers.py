@@ -83,3 +83,13 @@ def written_bus(robot, rate: float, out: Path):
     defn = bus_definition(robot, rate)
     write_bus(defn, out)
     return defn, cantools.database.load_file(str(Path(out) / "bus" / "tvude_bus.dbc"))
+
+
+def interruptible() -> None:
+    """`preexec_fn` for a child a test will Ctrl-C: SIGINT back to its default. A shell that
+    starts a job in the background (`make test &`) ignores SIGINT in it, the children inherit
+    that, and a Python child then never sees KeyboardInterrupt: the test would test the
+    shell's job control, not the program."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -17,7 +17,7 @@ import can
 import numpy as np
 import pytest
 from fw_names import State
-from helpers import written_bus
+from helpers import interruptible, written_bus
 from tvude.codegen.bus import FAULTS, bus_definition
 from tvude.codegen.core import generate_core
 from tvude.codegen.errors import RigError
@@ -208,7 +208,8 @@ def test_can_logger_attaches_to_a_running_rig(bench, bus, firmware_lib, tmp_path
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "tvude", "-c",
                              f"127.0.0.1:{port}", "-f", str(logfile)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=interruptible)
     state = {}
 
     def attach(rig, k):

@@ -19,6 +19,7 @@ import pytest
 pytest.importorskip("pymavlink", reason="pymavlink not installed")
 from fw_fixtures import skip_unless  # noqa: E402
 from fw_names import Reason, State  # noqa: E402
+from helpers import interruptible  # noqa: E402
 from run_rig import PACE, FreeRig  # noqa: E402
 
 LINE_END_TOL = 2e-3        # m: the tool's final position against the line's end
@@ -37,7 +38,8 @@ def keyed(tmp_path):
 
 def _tvude(*args):
     return subprocess.Popen([sys.executable, "-m", "tvude.host.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=interruptible)
 
 
 def test_line_end_to_end_through_the_cli(fw_cmd, keyed, tmp_path, default_arm):

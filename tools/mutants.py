@@ -357,6 +357,22 @@ MUTANTS: tuple[Mutant, ...] = (
       "exec_us = ticks_diff(ticks_us(), self.begun)", "exec_us = 0",
       ("tests/test_firmware_frames.py::"
        "test_statistics_time_the_cycle_from_tick_to_done_themselves",)),
+    # -- issue 23's boundaries and error kinds ------------------------------------------------
+    M("rig-datagram-version-unchecked", "codegen/rig_protocol.py",
+      "if magic != MAGIC or version != VERSION or length > MAX_DATA",
+      "if magic != MAGIC or length > MAX_DATA",
+      ("tests/test_rig_protocol.py::test_unpack_refuses_every_malformed_datagram",)),
+    M("supervisor-latches-the-cycle-reasons", "host/run/supervisor.py",
+      "if k not in CYCLE_REASONS)", "if k in CYCLE_REASONS)",
+      ("tests/test_boundaries.py::test_every_side_has_every_name_with_its_value",)),
+    M("error-message-keeps-control-characters", "codegen/errors.py",
+      "text = _CONTROL.sub(lambda m: repr(m.group())[1:-1], str(message))",
+      "text = str(message)",
+      ("tests/test_errors.py::test_every_kind_is_one_line_with_control_characters_escaped",)),
+    M("cli-one-line-for-model-errors-only", "host/cli/commands.py",
+      "    except TvudeError as exc:\n        print(f\"tvude: error: {exc}\"",
+      "    except ModelError as exc:\n        print(f\"tvude: error: {exc}\"",
+      ("tests/test_errors.py::test_the_cli_turns_each_kind_into_one_line",)),
 )
 
 

@@ -45,11 +45,12 @@ IDLE, ARMING, RUNNING, STOPPING, HELD, COMPLIANT, DONE, LOST, DISARMED = (
 # the firmware's states and reason bits: the dialect's ARM_STATE and ARM_REASON
 # (codegen/dialect/tvude_arm.xml) under the names the firmware's code uses (its tvude_states.py
 # is generated from the same table)
-FW_STATE = firmware_names()["ARM_STATE"]          # {"IDLE": 1, ...}
+_FIRMWARE = firmware_names()
+FW_STATE = _FIRMWARE["ARM_STATE"]          # {"IDLE": 1, ...}
 FW_IDLE, FW_ARMED, FW_TRACKING, FW_HOLD, FW_FAULT = (
     FW_STATE[s] for s in ("IDLE", "ARMED", "TRACKING", "HOLD", "FAULT"))
 FW_STATE_NAMES = {v: k for k, v in FW_STATE.items()}
-REASON_NAMES = {v: k.removeprefix("R_") for k, v in firmware_names()["ARM_REASON"].items()}
+REASON_NAMES = {v: k.removeprefix("R_") for k, v in _FIRMWARE["ARM_REASON"].items()}
 # what the firmware latches until RESET or re-ARM: every reason but those of one cycle
 LATCHED_REASONS = sum(v for v, k in REASON_NAMES.items() if k not in CYCLE_REASONS)
 

@@ -4,7 +4,7 @@ and what the firmware and the supervisor did after each cycle (the reaction)."""
 from __future__ import annotations
 
 import numpy as np
-from tvude.host.run.supervisor import FW_TRACKING
+from tvude.host.run.supervisor import FW_TRACKING, RUNNING, stop_ramp
 
 from .fault_catalogue import Fault
 
@@ -116,8 +116,6 @@ class Injector:
         return True
 
     def after(self, rig, k: int, state) -> None:
-        from tvude.host.run.supervisor import RUNNING, stop_ramp
-
         self.fw_states.append(int(state.state))
         self.reasons.append(int(state.reason))
         if k == self.k0:

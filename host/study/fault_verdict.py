@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from tvude.host.run.supervisor import FW_TRACKING
+from tvude.host.run.supervisor import FW_TRACKING, LATCHED_REASONS, reason_text
 
 from .fault_catalogue import TRACK_FRACTION, Fault
 from .fault_injection import Injector
@@ -79,12 +79,9 @@ def judge(robot, f: Fault, controller: str, run, inj: Injector, k0: int,
         detail.append(f"supervisor {inj.pre_trip.watch} before the fault: {inj.pre_trip.cause}")
     if inj.trip is not None:
         detail.append(f"supervisor {inj.trip.watch}: {inj.trip.cause}")
-    from tvude.host.run.supervisor import LATCHED_REASONS, reason_text
-
     reasons = np.bitwise_or.reduce(np.asarray(inj.reasons[k0:], dtype=np.int64)
                                    & LATCHED_REASONS) if len(inj.reasons) > k0 else 0
     if reasons:
-
         detail.append(f"firmware {reason_text(int(reasons))}")
     if inj.rejected_after is not None:
         got = {k: inj.rejected_after.get(k, 0) - (inj.rejected_before or {}).get(k, 0)
